@@ -1,0 +1,134 @@
+"""The ``cspace-bayes`` command line (SPEC §4).
+
+::
+
+    cspace-bayes simulate spindle --out DIR [--seed N]
+    cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--mode joint|independent]
+        [--seed N] [--chains N] [--draws N] [--warmup N]
+
+Bad input prints one ``error:`` line naming the file, the row or key, the
+problem and the fix, and exits with status 2; nothing is half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not positive")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cspace-bayes",
+        description="Estimate configuration-space (C-surface) models from demonstrations.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="write a simulated task, its data and its truth")
+    sim.add_argument("scene", choices=["spindle"], help="the scene to simulate")
+    sim.add_argument("--out", required=True, type=Path, help="folder to write")
+    sim.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+
+    fit = sub.add_parser("fit", help="fit every constraint of a task to demonstration data")
+    fit.add_argument("task", type=Path, help="the task file (TOML)")
+    fit.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
+    fit.add_argument("--out", required=True, type=Path, help="results folder to write")
+    fit.add_argument("--method", choices=["tls", "map", "nuts"], default="nuts")
+    fit.add_argument("--mode", choices=["joint", "independent"], default="joint")
+    fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--chains", type=_positive_int, default=4)
+    fit.add_argument("--draws", type=_positive_int, default=1000)
+    fit.add_argument("--warmup", type=_positive_int, default=1000)
+    return parser
+
+
+def _simulate(args) -> int:
+    from cspace_bayes.simulate import simulate_spindle
+    from cspace_bayes.store import write_folder_atomically
+    from cspace_bayes.task import task_to_toml
+
+    sim = simulate_spindle(seed=args.seed)
+
+    def write(folder):
+        (folder / "task.toml").write_text(task_to_toml(sim.task), encoding="utf-8")
+        sim.demonstrations.to_csv(folder / "demonstrations.csv", index=False, float_format="%.9g")
+        sim.truth.to_csv(folder / "truth.csv", index=False)
+
+    write_folder_atomically(args.out, write)
+    counts = sim.demonstrations.groupby("demo").size()
+    print(
+        f"wrote {args.out}/task.toml, demonstrations.csv ({len(sim.demonstrations)} samples in "
+        f"{len(counts)} demonstrations) and truth.csv ({len(sim.truth)} constraints)"
+    )
+    return 0
+
+
+def _fit(args) -> int:
+    from cspace_bayes.data import load_demonstrations
+    from cspace_bayes.fit import fit
+    from cspace_bayes.problem import build_problem
+    from cspace_bayes.store import save_results
+    from cspace_bayes.task import load_task
+
+    task = load_task(args.task)
+    demos = load_demonstrations(args.data, task)
+    problem = build_problem(task, demos)
+    result = fit(
+        problem,
+        method=args.method,
+        mode=args.mode,
+        seed=args.seed,
+        chains=args.chains,
+        draws=args.draws,
+        warmup=args.warmup,
+    )
+    save_results(result, args.out)
+    table = result.estimates()
+    flags = result.flag_table().set_index("constraint")["status"]
+    table["status"] = flags.reindex(table.index)
+    with _pandas_print_options():
+        print(f"{result.method} estimates of {len(table)} constraints ({len(demos)} samples):")
+        print(table.to_string(float_format=lambda v: f"{v:9.4f}"))
+    print(f"wrote {args.out}/summary.csv and flags.csv")
+    return 0
+
+
+def _pandas_print_options():
+    import pandas as pd
+
+    return pd.option_context("display.width", 120, "display.max_columns", 20)
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit status."""
+    args = _parser().parse_args(argv)
+    if args.command == "fit" and args.method == "nuts":
+        # numpyro runs chains in parallel only if told before JAX starts.
+        os.environ.setdefault(
+            "XLA_FLAGS",
+            f"--xla_force_host_platform_device_count={min(args.chains, os.cpu_count() or 1)}",
+        )
+    from cspace_bayes.errors import InputError
+
+    try:
+        return {"simulate": _simulate, "fit": _fit}[args.command](args)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""The estimation problem: a task's constraints bound to the samples that hold them.
+
+:func:`build_problem` forms the paper's Ω* (the distinct constraints of the
+demonstration), the data set of each constraint (every sample whose state holds
+it), the features they share (SPEC §2) and the samples of each contact state.
+Everything here is plain arrays of indices; the estimators work from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cspace_bayes.data import Demonstrations
+from cspace_bayes.errors import InputError
+from cspace_bayes.models import PARAMETER_NAMES, ConstraintModel
+from cspace_bayes.task import Feature, Task
+
+__all__ = ["Problem", "StateGroup", "build_problem"]
+
+
+@dataclass(frozen=True)
+class StateGroup:
+    """The samples of one contact state.
+
+    Attributes
+    ----------
+    label : str
+        The state label.
+    samples : numpy.ndarray of int
+        Indices into the demonstration arrays.
+    constraints : tuple of int
+        Indices into :attr:`Problem.constraints` of the state's constraints.
+    """
+
+    label: str
+    samples: np.ndarray
+    constraints: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A task and its demonstrations, arranged for estimation.
+
+    Attributes
+    ----------
+    task : Task
+    demos : Demonstrations
+    constraints : tuple of str
+        Ω*: the constraints held by at least one sample, in task-file order.
+    models : tuple of ConstraintModel
+        The model of each constraint.
+    features : tuple of Feature
+        The distinct features of Ω*, vertices first.
+    vertex_index, edge_index : numpy.ndarray of int
+        For each constraint, the index of its vertex and its edge in ``features``.
+    groups : tuple of StateGroup
+        One per contact state present in the data.
+    noise_sd : numpy.ndarray, shape (4,)
+        Noise sd of ``(y, z, theta, delta)`` (``delta``'s is 1 when no model uses it).
+    """
+
+    task: Task
+    demos: Demonstrations
+    constraints: tuple[str, ...]
+    models: tuple[ConstraintModel, ...]
+    features: tuple[Feature, ...]
+    vertex_index: np.ndarray
+    edge_index: np.ndarray
+    groups: tuple[StateGroup, ...]
+    noise_sd: np.ndarray
+
+    @property
+    def q(self) -> np.ndarray:
+        """The measured configurations, shape (n, 4)."""
+        return self.demos.q
+
+    def data_set(self, constraint: int | str) -> np.ndarray:
+        """Indices of the samples whose state holds ``constraint`` (sorted)."""
+        m = self.constraints.index(constraint) if isinstance(constraint, str) else constraint
+        parts = [g.samples for g in self.groups if m in g.constraints]
+        return np.sort(np.concatenate(parts))
+
+    def states_of(self, constraint: int | str) -> tuple[str, ...]:
+        """Labels of the states in the data set of ``constraint``."""
+        m = self.constraints.index(constraint) if isinstance(constraint, str) else constraint
+        return tuple(g.label for g in self.groups if m in g.constraints)
+
+
+def build_problem(task: Task, demos: Demonstrations) -> Problem:
+    """Arrange ``demos`` by the constraints of ``task``.
+
+    Raises
+    ------
+    InputError
+        When a constraint's data set has fewer samples than its five parameters.
+    """
+    state = demos.state
+    present = [label for label in task.states if np.any(state == label)]
+    used = {name for label in present for name in task.states[label]}
+    constraints = tuple(name for name in task.constraints if name in used)
+    index = {name: m for m, name in enumerate(constraints)}
+
+    groups = []
+    for label in present:
+        names = task.states[label]
+        if names:
+            samples = np.flatnonzero(state == label)
+            groups.append(StateGroup(label, samples, tuple(index[n] for n in names)))
+
+    specs = [task.constraints[name] for name in constraints]
+    features = tuple(dict.fromkeys([c.vertex for c in specs] + [c.edge for c in specs]))
+    feature_index = {f: k for k, f in enumerate(features)}
+
+    problem = Problem(
+        task=task,
+        demos=demos,
+        constraints=constraints,
+        models=tuple(c.model for c in specs),
+        features=features,
+        vertex_index=np.array([feature_index[c.vertex] for c in specs], dtype=np.int64),
+        edge_index=np.array([feature_index[c.edge] for c in specs], dtype=np.int64),
+        groups=tuple(groups),
+        noise_sd=np.where(np.isnan(task.noise_sd), 1.0, task.noise_sd),
+    )
+    for m, name in enumerate(constraints):
+        n = problem.data_set(m).size
+        if n < len(PARAMETER_NAMES):
+            raise InputError(
+                f"{demos.source}: constraint {name!r} has {n} sample(s) in its data set "
+                f"(states {', '.join(problem.states_of(m))}), fewer than its "
+                f"{len(PARAMETER_NAMES)} parameters; demonstrate it for longer or label those "
+                "samples with another state"
+            )
+    return problem

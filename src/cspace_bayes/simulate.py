@@ -1,0 +1,423 @@
+r"""A simulated planar spindle insertion in the spirit of the paper (SPEC §1–2).
+
+The scene (metres; see ``docs/simulator.md`` for a figure):
+
+* the **spindle body** is a bar along its own x axis from the rear end (x = 0)
+  to the front (x = 0.50), half-thickness 0.011; its vertices are ``b`` (rear,
+  underside), ``j`` and ``h`` (underside, x = 0.44 and 0.50); its top side is the
+  edge ``g``;
+* the **spindle head** continues the bar to x = 0.586 at δ = 0 and slides back
+  by δ when compressed; its vertices are ``c`` (top) and ``d`` (underside) of
+  its end face, which is the edge ``e``;
+* the **left support** has a floor ``10`` (z = 0.20), a back wall ``8``
+  (y = −0.12) and a lip vertex ``5`` at (0.05, 0.245);
+* the **right support** has a top ``3`` (z = 0.30) with its corner vertex ``1``
+  at (0.50, 0.30), a face ``14`` (y = 0.50), a guide ramp ``13`` above its
+  recess mouth, and a recess with floor ``16`` (z = 0.21) and back wall ``15``
+  (y = 0.60).
+
+Edges are infinite lines and only the features in contact are modelled, as in
+the paper's regression models: the simulator guarantees that every true
+configuration lies on the C-surfaces of its state (to 1e-9), and that each
+contact is approached from the side where φ > 0, not that features out of
+contact never interpenetrate.
+
+Each demonstration is a sequence of states; in each, a smooth desired motion
+(waypoints plus a demonstrator's wiggle) is carried onto the state's C-surfaces
+by :func:`cspace_bayes.projection.project`; the last 0.2 s before a contact is
+made approach the new C-surface from φ = +6 mm down to φ ≈ 0. Measurements add
+Polhemus-like Gaussian noise: 0.76 mm on y, z and δ, 0.15° on θ.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from cspace_bayes.models import MODELS, PARAMETER_NAMES
+from cspace_bayes.projection import project
+from cspace_bayes.surfaces import MAX_SLOTS, slot_residual
+from cspace_bayes.task import Constraint, Feature, Task
+
+__all__ = ["SPINDLE_SCENE", "Scene", "Segment", "SimulatedTask", "simulate_spindle"]
+
+RATE_HZ = 120.0
+NOISE_SD = (0.00076, 0.00076, math.radians(0.15), 0.00076)
+
+#: Height (m of φ) from which a contact is approached, and over how many samples (0.2 s).
+APPROACH_HEIGHT = 0.006
+APPROACH_SAMPLES = 24
+
+#: Metric of the simulator's projection: δ (spring compression) moves about 30× less than
+#: y, z, θ, so a desired compression is kept where the surfaces allow.
+_METRIC = np.diag([1.0, 1.0, 1.0, 0.001])
+
+
+def _unit(angle_deg):
+    a = math.radians(angle_deg)
+    return (math.cos(a), math.sin(a))
+
+
+class Scene(NamedTuple):
+    """Features and constraints of a simulated task.
+
+    ``vertices`` maps a vertex name to ``(c, d)`` in its part's frame, ``edges``
+    an edge name to ``(b, e, f)`` with the outward unit normal; ``constraints``
+    maps a constraint name to ``(model, vertex, edge)``; ``states`` maps labels
+    to constraint names.
+    """
+
+    vertices: dict
+    edges: dict
+    constraints: dict
+    states: dict
+
+    def params(self, name: str) -> np.ndarray:
+        """True ``(b, c, d, e, f)`` of constraint ``name``."""
+        _, vertex, edge = self.constraints[name]
+        b, e, f = self.edges[edge]
+        c, d = self.vertices[vertex]
+        return np.array([b, c, d, e, f], dtype=np.float64)
+
+
+def _edge_through(point, normal):
+    return (normal[0] * point[0] + normal[1] * point[1], normal[0], normal[1])
+
+
+SPINDLE_SCENE = Scene(
+    vertices={
+        "b": (0.0, -0.011),
+        "j": (0.44, -0.011),
+        "h": (0.50, -0.011),
+        "c": (0.586, 0.011),
+        "d": (0.586, -0.011),
+        "5": (0.05, 0.245),
+        "1": (0.50, 0.30),
+    },
+    edges={
+        "g": (0.011, 0.0, 1.0),
+        "e": (0.586, 1.0, 0.0),
+        "10": (0.20, 0.0, 1.0),
+        "8": (-0.12, 1.0, 0.0),
+        "3": (0.30, 0.0, 1.0),
+        "13": _edge_through((0.52, 0.26), _unit(-120.0)),
+        "14": (-0.50, -1.0, 0.0),
+        "16": (0.21, 0.0, 1.0),
+        "15": (-0.60, -1.0, 0.0),
+    },
+    constraints={
+        "h-3": ("body_vertex_edge", "h", "3"),
+        "j-3": ("body_vertex_edge", "j", "3"),
+        "b-10": ("body_vertex_edge", "b", "10"),
+        "b-8": ("body_vertex_edge", "b", "8"),
+        "g-5": ("body_edge_vertex", "5", "g"),
+        "c-13": ("head_vertex_edge", "c", "13"),
+        "d-14": ("head_vertex_edge", "d", "14"),
+        "d-16": ("head_vertex_edge", "d", "16"),
+        "c-15": ("head_vertex_edge", "c", "15"),
+        "e-1": ("head_edge_vertex", "1", "e"),
+    },
+    states={
+        "2": (),
+        "21": ("h-3",),
+        "27": ("b-10", "h-3"),
+        "24": ("h-3", "b-8"),
+        "8": ("b-10",),
+        "29": ("b-10", "g-5"),
+        "66": ("j-3",),
+        "61": ("b-10", "j-3"),
+        "20": ("c-13",),
+        "33": ("d-14",),
+        "76": ("b-10", "d-14"),
+        "4": ("e-1",),
+        "74": ("b-10", "e-1"),
+        "55": ("d-16",),
+        "54": ("b-10", "d-16"),
+        "47": ("d-16", "c-15"),
+        "1": ("b-10", "d-16", "c-15"),
+    },
+)
+
+
+class Segment(NamedTuple):
+    """A stretch of one demonstration in one state.
+
+    ``to`` is the desired configuration at its end, ``(y, z, θ in degrees, δ)``;
+    ``None`` in a place keeps that coordinate's start value. ``wiggle`` is the
+    amplitude of the demonstrator's sideways motion per coordinate (same units),
+    ``cycles`` how many times it swings.
+    """
+
+    state: str
+    seconds: float
+    to: tuple
+    wiggle: tuple = (0.0, 0.0, 0.0, 0.0)
+    cycles: float = 1.0
+
+
+_START = (0.10, 0.40, 5.0, 0.0)
+
+# The final insertion, shared by most demonstrations: head onto the recess floor with the
+# rear lifted (55), against the back wall (47, confined near θ = 0 by the geometry), rear
+# down: fully assembled (1), where only the head's compression δ still moves.
+_INSERT = [
+    Segment("2", 0.5, (0.01, 0.29, -6.0, 0.0)),
+    Segment("55", 1.0, (0.01, None, -2.0, 0.004), (0.0, 0.0, 2.0, 0.0)),
+    Segment("47", 0.8, (None, None, 0.5, 0.006), (0.0, 0.0, 0.8, 0.002)),
+    Segment("1", 1.0, (None, None, None, 0.009), (0.0, 0.0, 0.0, 0.002), 1.5),
+]
+
+# The six demonstrations, with the coverage patterns of the paper's Table 1:
+# b-10 and h-3 visited widely in every demonstration; j-3 made in passing (D5);
+# c-15 confined by the geometry to θ within a few degrees of 0; c-13 crossed in a
+# straight line at constant θ (D1); e-1 a wide noisy path (D4, θ 10°–40°, δ 0–12 mm).
+DEMONSTRATIONS = {
+    "D1": [
+        Segment("2", 0.6, (0.10, 0.26, 5.0, 0.0)),
+        Segment("21", 1.2, (0.06, 0.26, 7.0, 0.0), (0.01, 0.0, 4.0, 0.0), 1.5),
+        Segment("27", 0.8, (0.04, None, None, 0.0), (0.01, 0.0, 0.0, 0.0)),
+        Segment("8", 0.8, (0.02, None, 16.0, 0.0), (0.0, 0.0, 3.0, 0.0)),
+        Segment("2", 0.5, (-0.09, 0.28, 0.0, 0.0)),
+        Segment("20", 1.0, (-0.04, 0.246, 0.0, 0.0)),
+        Segment("2", 0.4, (0.0, 0.29, -6.0, 0.0)),
+        Segment("55", 1.0, (0.01, None, -1.0, 0.004), (0.0, 0.0, 2.0, 0.0)),
+        Segment("54", 0.8, (0.015, None, None, 0.006), (0.0, 0.0, 0.0, 0.002)),
+        Segment("1", 1.0, (None, None, None, 0.010), (0.0, 0.0, 0.0, 0.002), 1.5),
+    ],
+    "D2": [
+        Segment("2", 0.5, (0.02, 0.27, 3.0, 0.0)),
+        Segment("21", 1.0, (-0.05, 0.26, 5.0, 0.0), (0.01, 0.0, 3.0, 0.0)),
+        Segment("24", 1.0, (None, None, 8.0, 0.0), (0.0, 0.0, 3.0, 0.0), 1.5),
+        Segment("21", 0.6, (0.04, 0.26, 10.0, 0.0)),
+        Segment("27", 0.8, (0.06, None, None, 0.0), (0.01, 0.0, 0.0, 0.0)),
+        Segment("8", 0.6, (0.0, None, 20.0, 0.0)),
+        Segment("29", 1.0, (0.0, None, 28.0, 0.0), (0.0, 0.0, 2.0, 0.0), 1.5),
+        Segment("8", 0.6, (0.02, None, 8.0, 0.0)),
+        *_INSERT,
+    ],
+    "D3": [
+        Segment("2", 0.5, (0.10, 0.27, 0.0, 0.0)),
+        Segment("21", 1.2, (0.05, 0.26, 6.0, 0.0), (0.01, 0.0, 5.0, 0.0), 2.0),
+        Segment("27", 0.8, (0.07, None, None, 0.0), (0.01, 0.0, 0.0, 0.0)),
+        Segment("8", 1.0, (0.02, None, 3.0, 0.0), (0.0, 0.0, 4.0, 0.0)),
+        Segment("54", 1.0, (0.015, None, None, 0.004), (0.0, 0.0, 0.0, 0.002)),
+        Segment("1", 1.0, (None, None, None, 0.011), (0.0, 0.0, 0.0, 0.002), 1.5),
+    ],
+    "D4": [
+        Segment("2", 0.5, (0.08, 0.27, 0.0, 0.0)),
+        Segment("21", 1.0, (0.06, 0.26, 8.0, 0.0), (0.01, 0.0, 4.0, 0.0)),
+        Segment("27", 0.6, (0.05, None, None, 0.0)),
+        Segment("8", 0.6, (-0.05, None, 6.0, 0.0)),
+        Segment("76", 0.8, (None, None, 10.0, 0.0), (0.0, 0.0, 2.0, 0.0)),
+        Segment("33", 0.6, (None, 0.26, 6.0, 0.0), (0.0, 0.01, 2.0, 0.0)),
+        Segment("2", 0.4, (-0.10, 0.20, 20.0, 0.0)),
+        Segment("4", 2.0, (-0.09, 0.17, 30.0, 0.008), (0.02, 0.02, 10.0, 0.004), 2.5),
+        Segment("74", 1.2, (-0.08, None, 25.0, 0.005), (0.0, 0.0, 6.0, 0.004), 1.5),
+        *_INSERT,
+    ],
+    "D5": [
+        Segment("2", 0.6, (0.12, 0.26, 11.0, 0.0)),
+        Segment("66", 0.35, (0.12, 0.22, 12.5, 0.0)),
+        Segment("61", 0.3, (0.11, None, None, 0.0)),
+        Segment("8", 0.8, (0.04, None, 16.0, 0.0), (0.0, 0.0, 3.0, 0.0)),
+        *_INSERT,
+    ],
+    "D6": [
+        Segment("2", 0.5, (0.09, 0.27, 3.0, 0.0)),
+        Segment("21", 1.0, (0.06, 0.26, 9.0, 0.0), (0.01, 0.0, 4.0, 0.0), 1.5),
+        Segment("27", 0.8, (0.04, None, None, 0.0), (0.01, 0.0, 0.0, 0.0)),
+        Segment("8", 0.6, (0.0, None, 20.0, 0.0)),
+        Segment("29", 1.0, (0.005, None, 24.0, 0.0), (0.0, 0.0, 3.0, 0.0), 1.5),
+        Segment("8", 0.6, (0.02, None, 8.0, 0.0)),
+        *_INSERT,
+    ],
+}
+
+
+class SimulatedTask(NamedTuple):
+    """A simulated demonstration set with its ground truth.
+
+    Attributes
+    ----------
+    task : Task
+    demonstrations : pandas.DataFrame
+        Measured samples, the columns of SPEC §3 (angles in radians).
+    truth : pandas.DataFrame
+        One row per constraint: ``constraint, b, c, d, e, f``.
+    true_q : numpy.ndarray, shape (n, 4)
+        The noise-free configurations, in the row order of ``demonstrations``.
+    """
+
+    task: Task
+    demonstrations: pd.DataFrame
+    truth: pd.DataFrame
+    true_q: np.ndarray
+
+
+def spindle_task(scene: Scene = SPINDLE_SCENE) -> Task:
+    """The task file content of a scene: Polhemus-like noise, 2 mm and 1° tolerances."""
+    constraints = {}
+    for name, (model_name, vertex, edge) in scene.constraints.items():
+        model = MODELS[model_name]
+        constraints[name] = Constraint(
+            name,
+            model,
+            Feature(model.vertex_part, "vertex", vertex),
+            Feature(model.edge_part, "edge", edge),
+        )
+    return Task(
+        name="spindle-insertion",
+        angle_unit="rad",
+        noise_sd=np.array(NOISE_SD),
+        tolerance_length=0.002,
+        tolerance_angle=math.radians(1.0),
+        constraints=constraints,
+        states={k: tuple(v) for k, v in scene.states.items()},
+        source="<simulated spindle>",
+    )
+
+
+_PHIS = tuple(model.phi for model in MODELS.values())
+_MODEL_INDEX = {name: k for k, name in enumerate(MODELS)}
+
+
+@jax.jit
+def _project_slots(q_desired, params, model_index, mask, targets):
+    """Carry each row of ``q_desired`` onto ``{φ_k = target_k}`` (padded slots)."""
+    metric = jnp.asarray(_METRIC)
+
+    def one(q, p, k, m, target):
+        def residual(x):
+            return slot_residual(_PHIS, x, p, k, m) - target * m
+
+        x, _ = project(residual, q, metric, m)
+        return x
+
+    return jax.vmap(one)(q_desired, params, model_index, mask, targets)
+
+
+def _project_segment(scene, names, q_desired, targets):
+    """Project a segment's desired path onto the named C-surfaces at the given φ targets."""
+    n = len(q_desired)
+    if not names:
+        return np.array(q_desired)
+    params = np.zeros((MAX_SLOTS, 5))
+    model_index = np.zeros(MAX_SLOTS, dtype=np.int32)
+    mask = np.zeros(MAX_SLOTS)
+    for k, name in enumerate(names):
+        params[k] = scene.params(name)
+        model_index[k] = _MODEL_INDEX[scene.constraints[name][0]]
+        mask[k] = 1.0
+    padded = np.zeros((n, MAX_SLOTS))
+    padded[:, : len(names)] = targets
+    out = _project_slots(
+        jnp.asarray(q_desired),
+        jnp.broadcast_to(params, (n, MAX_SLOTS, 5)),
+        jnp.broadcast_to(model_index, (n, MAX_SLOTS)),
+        jnp.broadcast_to(mask, (n, MAX_SLOTS)),
+        jnp.asarray(padded),
+    )
+    return np.array(out)
+
+
+def _phi_along(scene, name, q):
+    model = MODELS[scene.constraints[name][0]]
+    return np.asarray(
+        jax.vmap(model.phi, (0, None))(jnp.asarray(q), jnp.asarray(scene.params(name)))
+    )
+
+
+def _desired_path(start, segment, n):
+    end = np.array(
+        [
+            start[k] if v is None else (math.radians(v) if k == 2 else v)
+            for k, v in enumerate(segment.to)
+        ]
+    )
+    s = np.arange(1, n + 1) / n
+    ramp = 0.5 - 0.5 * np.cos(np.pi * s)  # smooth start and stop
+    wiggle = np.array(segment.wiggle, dtype=np.float64)
+    wiggle[2] = math.radians(wiggle[2])
+    swing = np.sin(2 * np.pi * segment.cycles * s)[:, None] * wiggle
+    path = start + ramp[:, None] * (end - start) + swing
+    path[:, 3] = np.maximum(path[:, 3], 0.0)  # the head compresses, never stretches
+    return path
+
+
+def _true_path(scene: Scene, segments) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free configurations and state labels of one demonstration."""
+    q = np.array([*_START[:2], math.radians(_START[2]), _START[3]])
+    paths, labels = [], []
+    for k, segment in enumerate(segments):
+        n = round(segment.seconds * RATE_HZ)
+        names = scene.states[segment.state]
+        desired = _desired_path(q, segment, n)
+        path = _project_segment(scene, names, desired, np.zeros((n, len(names))))
+        following = scene.states[segments[k + 1].state] if k + 1 < len(segments) else names
+        new = [c for c in following if c not in names]
+        if new:  # approach the next contact from φ > 0 over the last samples
+            m = min(APPROACH_SAMPLES, n)
+            height = APPROACH_HEIGHT * np.arange(m, 0, -1) / m
+            blend = (np.arange(1, m + 1) / m)[:, None]  # from the free path to the approach
+            now = np.column_stack([_phi_along(scene, c, path[-m:]) for c in new])
+            now = np.maximum(now, height[:, None])  # never from inside the new surface
+            targets = np.column_stack(
+                [np.zeros((m, len(names))), (1 - blend) * now + blend * height[:, None]]
+            )
+            path[-m:] = _project_segment(scene, [*names, *new], path[-m:], targets)
+        paths.append(path)
+        labels += [segment.state] * n
+        q = path[-1]
+    return np.concatenate(paths), np.array(labels)
+
+
+def simulate_spindle(seed: int = 0, scene: Scene = SPINDLE_SCENE, demonstrations=None):
+    """Simulate the six spindle-insertion demonstrations with measurement noise.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the measurement noise (the true paths do not depend on it).
+    scene : Scene
+    demonstrations : dict of str to list of Segment, optional
+        Defaults to the six built-in demonstrations.
+
+    Returns
+    -------
+    SimulatedTask
+    """
+    demonstrations = DEMONSTRATIONS if demonstrations is None else demonstrations
+    rng = np.random.default_rng(seed)
+    frames, true_qs = [], []
+    for demo, segments in demonstrations.items():
+        true_q, labels = _true_path(scene, segments)
+        measured = true_q + rng.normal(size=true_q.shape) * np.array(NOISE_SD)
+        frames.append(
+            pd.DataFrame(
+                {
+                    "demo": demo,
+                    "t": np.arange(len(true_q)) / RATE_HZ,
+                    "state": labels,
+                    "y": measured[:, 0],
+                    "z": measured[:, 1],
+                    "theta": measured[:, 2],
+                    "delta": measured[:, 3],
+                }
+            )
+        )
+        true_qs.append(true_q)
+    truth = pd.DataFrame(
+        [scene.params(name) for name in scene.constraints], columns=list(PARAMETER_NAMES)
+    )
+    truth.insert(0, "constraint", list(scene.constraints))
+    return SimulatedTask(
+        task=spindle_task(scene),
+        demonstrations=pd.concat(frames, ignore_index=True),
+        truth=truth,
+        true_q=np.concatenate(true_qs),
+    )

@@ -1,0 +1,303 @@
+"""The task file (SPEC §3): noise, tolerances, constraints and states.
+
+:func:`load_task` reads a TOML task file into a frozen :class:`Task`; every
+problem found is an :class:`~cspace_bayes.errors.InputError` naming the file and
+the key. Internally every angle is in radians, whatever ``angle_unit`` says.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from cspace_bayes.errors import InputError
+from cspace_bayes.models import COORDINATE_NAMES, MODELS, ConstraintModel
+
+__all__ = ["Constraint", "Feature", "Task", "load_task", "task_to_toml"]
+
+#: Default prior length scale (metres) when ``[prior] length_scale`` is absent.
+DEFAULT_LENGTH_SCALE = 1.0
+
+
+class Feature(NamedTuple):
+    """A feature: ``part`` (body, head, environment), ``kind`` (vertex, edge) and ``name``."""
+
+    part: str
+    kind: str
+    name: str
+
+    def __str__(self) -> str:
+        return f"{self.part} {self.kind} {self.name!r}"
+
+
+class Constraint(NamedTuple):
+    """One contact constraint of the task: a model applied to one vertex and one edge."""
+
+    name: str
+    model: ConstraintModel
+    vertex: Feature
+    edge: Feature
+
+
+@dataclass(frozen=True)
+class Task:
+    """A task file, validated.
+
+    Attributes
+    ----------
+    name : str
+        The task's name.
+    angle_unit : {"rad", "deg"}
+        The unit of angles in the task and data files.
+    noise_sd : numpy.ndarray, shape (4,)
+        Measurement noise standard deviation of ``(y, z, theta, delta)``;
+        ``theta`` in radians.
+    tolerance_length : float
+        The largest acceptable sd of ``b, c, d`` (metres).
+    tolerance_angle : float
+        The largest acceptable sd of the normal direction ``atan2(f, e)``, radians.
+    constraints : dict of str to Constraint
+        In the order of the file.
+    states : dict of str to tuple of str
+        State label to the names of its constraints; ``()`` is free space.
+    length_scale : float
+        The task's length scale (metres) for weakly informative priors,
+        ``[prior] length_scale``, default :data:`DEFAULT_LENGTH_SCALE`.
+    source : str
+        Where the task came from, for messages.
+    """
+
+    name: str
+    angle_unit: str
+    noise_sd: np.ndarray
+    tolerance_length: float
+    tolerance_angle: float
+    constraints: dict[str, Constraint]
+    states: dict[str, tuple[str, ...]]
+    length_scale: float = DEFAULT_LENGTH_SCALE
+    source: str = field(default="<task>", compare=False)
+
+    @property
+    def angle_factor(self) -> float:
+        """Radians per unit of ``angle_unit``."""
+        return math.pi / 180.0 if self.angle_unit == "deg" else 1.0
+
+    def uses_head(self, constraint_names) -> bool:
+        """Whether any of the named constraints depends on ``delta``."""
+        return any(self.constraints[name].model.uses_head for name in constraint_names)
+
+
+def _fail(source, key, problem, fix):
+    raise InputError(f"{source}: {key}: {problem}; {fix}")
+
+
+def _suggest(word, options):
+    close = difflib.get_close_matches(str(word), [str(o) for o in options], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _positive_number(table, key, source, prefix):
+    if key not in table:
+        _fail(source, f"{prefix}.{key}", "missing", f"add `{key} = <number>` under [{prefix}]")
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        _fail(source, f"{prefix}.{key}", f"{value!r} is not a number", "write a plain number")
+    if not math.isfinite(value) or value <= 0:
+        _fail(source, f"{prefix}.{key}", f"{value!r} is not positive", "give a positive number")
+    return float(value)
+
+
+def _table(raw, key, source):
+    if key not in raw:
+        _fail(source, f"[{key}]", "missing table", f"add a [{key}] table (see SPEC §3)")
+    if not isinstance(raw[key], dict):
+        _fail(source, key, "is not a table", f"write it as a [{key}] table")
+    return raw[key]
+
+
+def _parse_constraints(raw_constraints, source):
+    constraints = {}
+    part_of = {}  # (kind, name) -> (part, constraint name) that first used it
+    for cname, spec in raw_constraints.items():
+        key = f'constraints."{cname}"'
+        if not isinstance(spec, dict):
+            _fail(
+                source,
+                key,
+                "is not a table",
+                'write it as { model = "...", vertex = "...", edge = "..." }',
+            )
+        for needed in ("model", "vertex", "edge"):
+            if needed not in spec:
+                _fail(source, key, f"has no {needed!r}", f'add {needed} = "..."')
+        model_name = spec["model"]
+        if model_name not in MODELS:
+            _fail(
+                source,
+                f"{key}.model",
+                f"unknown model {model_name!r}{_suggest(model_name, MODELS)}",
+                f"use one of {', '.join(MODELS)}",
+            )
+        model = MODELS[model_name]
+        features = []
+        for kind, part in (("vertex", model.vertex_part), ("edge", model.edge_part)):
+            fname = str(spec[kind])
+            first = part_of.setdefault((kind, fname), (part, cname))
+            if first[0] != part:
+                _fail(
+                    source,
+                    f"{key}.{kind}",
+                    f"{kind} {fname!r} is on the {part} here but on the {first[0]} in "
+                    f"constraint {first[1]!r}",
+                    "give features on different parts different names, or correct the model",
+                )
+            features.append(Feature(part, kind, fname))
+        constraints[cname] = Constraint(cname, model, features[0], features[1])
+    return constraints
+
+
+def _parse_states(raw_states, constraints, source):
+    states = {}
+    for label, names in raw_states.items():
+        key = f'states."{label}"'
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            _fail(source, key, "is not a list of constraint names", 'write e.g. ["b-10", "h-3"]')
+        for name in names:
+            if name not in constraints:
+                _fail(
+                    source,
+                    key,
+                    f"constraint {name!r} is not defined in [constraints]"
+                    f"{_suggest(name, constraints)}",
+                    "define it there or correct the name",
+                )
+        if len(set(names)) != len(names):
+            _fail(source, key, "names a constraint twice", "list each constraint once")
+        states[str(label)] = tuple(names)
+    return states
+
+
+def load_task(path) -> Task:
+    """Read and validate a task file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A TOML file in the form of SPEC §3.
+
+    Returns
+    -------
+    Task
+
+    Raises
+    ------
+    InputError
+        For a missing or unreadable file, a TOML syntax error, or any key that
+        is missing, mistyped or inconsistent; the message names the key.
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise InputError(
+            f"{source}: cannot read the task file ({err.strerror}); check the path"
+        ) from None
+    if not text.strip():
+        raise InputError(f"{source}: the task file is empty; write a task as SPEC §3 describes")
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{source}: not valid TOML ({err}); fix the syntax there") from None
+    return task_from_dict(raw, source)
+
+
+def task_from_dict(raw: dict, source: str = "<task>") -> Task:
+    """Validate the parsed content of a task file (see :func:`load_task`)."""
+    name = raw.get("name", Path(source).stem)
+    angle_unit = raw.get("angle_unit", "rad")
+    if angle_unit not in ("rad", "deg"):
+        _fail(source, "angle_unit", f"{angle_unit!r} is not an angle unit", 'write "rad" or "deg"')
+    factor = math.pi / 180.0 if angle_unit == "deg" else 1.0
+
+    noise = _table(raw, "noise", source)
+    noise_sd = []
+    for coord in COORDINATE_NAMES:
+        if coord == "delta" and coord not in noise:
+            noise_sd.append(float("nan"))  # checked when a head model meets the data
+            continue
+        noise_sd.append(_positive_number(noise, coord, source, "noise"))
+    noise_sd = np.array(noise_sd, dtype=np.float64)
+    noise_sd[2] *= factor
+
+    tolerance = _table(raw, "tolerance", source)
+    tolerance_length = _positive_number(tolerance, "length", source, "tolerance")
+    tolerance_angle = _positive_number(tolerance, "angle", source, "tolerance") * factor
+
+    constraints = _parse_constraints(_table(raw, "constraints", source), source)
+    states = _parse_states(_table(raw, "states", source), constraints, source)
+
+    length_scale = DEFAULT_LENGTH_SCALE
+    if "prior" in raw:
+        prior = _table(raw, "prior", source)
+        if "length_scale" in prior:
+            length_scale = _positive_number(prior, "length_scale", source, "prior")
+
+    if any(c.model.uses_head for c in constraints.values()) and math.isnan(noise_sd[3]):
+        _fail(
+            source,
+            "noise.delta",
+            "missing although a head model is used",
+            "add `delta = <sd>` under [noise]",
+        )
+
+    return Task(
+        name=str(name),
+        angle_unit=angle_unit,
+        noise_sd=noise_sd,
+        tolerance_length=tolerance_length,
+        tolerance_angle=tolerance_angle,
+        constraints=constraints,
+        states=states,
+        length_scale=length_scale,
+        source=source,
+    )
+
+
+def _toml_key(key: str) -> str:
+    return key if key.replace("_", "").isalnum() and not key.isdigit() else f'"{key}"'
+
+
+def task_to_toml(task: Task) -> str:
+    """Write a task back as TOML text that :func:`load_task` reads to an equal task."""
+    factor = task.angle_factor
+    lines = [f'name = "{task.name}"', f'angle_unit = "{task.angle_unit}"', "", "[noise]"]
+    for coord, sd in zip(COORDINATE_NAMES, task.noise_sd, strict=True):
+        if not math.isnan(sd):
+            value = float(sd / factor if coord == "theta" else sd)
+            lines.append(f"{coord} = {value!r}")
+    lines += [
+        "",
+        "[tolerance]",
+        f"length = {task.tolerance_length!r}",
+        f"angle = {task.tolerance_angle / factor!r}",
+        "",
+        "[prior]",
+        f"length_scale = {task.length_scale!r}",
+        "",
+        "[constraints]",
+    ]
+    for c in task.constraints.values():
+        lines.append(
+            f'{_toml_key(c.name)} = {{ model = "{c.model.name}", '
+            f'vertex = "{c.vertex.name}", edge = "{c.edge.name}" }}'
+        )
+    lines += ["", "[states]"]
+    for label, names in task.states.items():
+        lines.append(f"{_toml_key(label)} = [{', '.join(f'"{n}"' for n in names)}]")
+    return "\n".join(lines) + "\n"

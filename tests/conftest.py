@@ -1,0 +1,18 @@
+"""Shared fixtures: float64 JAX (set by importing the package) and one simulated task."""
+
+import numpy as np
+import pytest
+
+import cspace_bayes  # noqa: F401  (turns on jax_enable_x64)
+from cspace_bayes.simulate import simulate_spindle
+
+
+@pytest.fixture(scope="session")
+def spindle():
+    """The simulated spindle task with seed 0 (about 8 s to make, so made once)."""
+    return simulate_spindle(seed=0)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)

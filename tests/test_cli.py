@@ -1,0 +1,134 @@
+"""The command line end to end: files of SPEC §3, one clear error, nothing half-written."""
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cspace_bayes.cli import main
+from cspace_bayes.results import FLAG_COLUMNS, SUMMARY_COLUMNS
+
+
+@pytest.fixture(scope="session")
+def simulated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "S"
+    assert main(["simulate", "spindle", "--out", str(out), "--seed", "3"]) == 0
+    return out
+
+
+def test_simulate_writes_task_data_and_truth(simulated):
+    assert sorted(p.name for p in simulated.iterdir()) == [
+        "demonstrations.csv",
+        "task.toml",
+        "truth.csv",
+    ]
+    truth = pd.read_csv(simulated / "truth.csv")
+    assert list(truth.columns) == ["constraint", "b", "c", "d", "e", "f"]
+    data = pd.read_csv(simulated / "demonstrations.csv")
+    assert list(data.columns) == ["demo", "t", "state", "y", "z", "theta", "delta"]
+
+
+def test_fit_tls_writes_summary_and_flags(simulated, tmp_path, capsys):
+    out = tmp_path / "R"
+    args = [
+        "fit",
+        str(simulated / "task.toml"),
+        str(simulated / "demonstrations.csv"),
+        "--out",
+        str(out),
+        "--method",
+        "tls",
+    ]
+    assert main(args) == 0
+    summary = pd.read_csv(out / "summary.csv")
+    assert tuple(summary.columns) == SUMMARY_COLUMNS
+    assert len(summary) == 10 * 5 and set(summary.parameter) == set("bcdef")
+    assert (summary.method == "tls").all() and summary["mean"].notna().all()
+    assert summary["sd"].isna().all()
+    flags = pd.read_csv(out / "flags.csv")
+    assert tuple(flags.columns) == FLAG_COLUMNS
+    assert flags.reasons.str.startswith("no check ran").all()
+    printed = capsys.readouterr().out
+    assert "b-10" in printed and "tls estimates of 10 constraints" in printed
+    # The same seed and data give the same file.
+    assert main([*args[:-2], "--out", str(tmp_path / "R2"), "--method", "tls"]) == 0
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "R2" / "summary.csv"), summary)
+
+
+def test_bad_input_exits_2_with_one_message_and_writes_nothing(simulated, tmp_path, capsys):
+    data = pd.read_csv(simulated / "demonstrations.csv", dtype={"state": str})
+    data.loc[17, "state"] = "999"
+    bad = tmp_path / "bad.csv"
+    data.to_csv(bad, index=False)
+    out = tmp_path / "R"
+    code = main(
+        ["fit", str(simulated / "task.toml"), str(bad), "--out", str(out), "--method", "tls"]
+    )
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith("error: ") and "bad.csv: data row 18 (line 19): state '999'" in err[0]
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [bad]  # no temporary folder left behind
+
+
+def test_existing_results_are_replaced_only_when_complete(simulated, tmp_path, monkeypatch):
+    out = tmp_path / "R"
+    out.mkdir()
+    (out / "old.txt").write_text("previous results")
+    import cspace_bayes.results as results
+
+    def broken(self):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(results.FitResult, "flag_table", broken)
+    with pytest.raises(RuntimeError):
+        main(
+            [
+                "fit",
+                str(simulated / "task.toml"),
+                str(simulated / "demonstrations.csv"),
+                "--out",
+                str(out),
+                "--method",
+                "tls",
+            ]
+        )
+    assert (out / "old.txt").read_text() == "previous results"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
+    monkeypatch.undo()
+    main(
+        [
+            "fit",
+            str(simulated / "task.toml"),
+            str(simulated / "demonstrations.csv"),
+            "--out",
+            str(out),
+            "--method",
+            "tls",
+        ]
+    )
+    assert not (out / "old.txt").exists() and (out / "summary.csv").exists()
+
+
+def test_console_script_runs(simulated, tmp_path):
+    exe = shutil.which("cspace-bayes", path=str(__import__("pathlib").Path(sys.executable).parent))
+    assert exe is not None
+    missing = subprocess.run(
+        [
+            exe,
+            "fit",
+            str(tmp_path / "nope.toml"),
+            str(simulated / "x.csv"),
+            "--out",
+            str(tmp_path / "R"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert missing.returncode == 2
+    assert "nope.toml: cannot read the task file" in missing.stderr
+    assert not np.any([p.name == "R" for p in tmp_path.iterdir()])
