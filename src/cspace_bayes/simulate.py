@@ -44,7 +44,16 @@ from cspace_bayes.projection import project
 from cspace_bayes.surfaces import MAX_SLOTS, slot_residual
 from cspace_bayes.task import Constraint, Feature, Task
 
-__all__ = ["SPINDLE_SCENE", "Scene", "Segment", "SimulatedTask", "simulate_spindle"]
+__all__ = [
+    "SPINDLE_SCENE",
+    "Scene",
+    "Segment",
+    "SimulatedTask",
+    "TruePaths",
+    "measure",
+    "simulate_spindle",
+    "true_paths",
+]
 
 RATE_HZ = 120.0
 NOISE_SD = (0.00076, 0.00076, math.radians(0.15), 0.00076)
@@ -376,6 +385,40 @@ def _true_path(scene: Scene, segments) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(paths), np.array(labels)
 
 
+class TruePaths(NamedTuple):
+    """Noise-free demonstrations: the part of a simulation that does not depend on the seed."""
+
+    frame: pd.DataFrame  # demo, t, state
+    q: np.ndarray  # (n, 4)
+
+
+def true_paths(scene: Scene = SPINDLE_SCENE, demonstrations=None) -> TruePaths:
+    """The noise-free configurations and states of every demonstration (a few seconds)."""
+    demonstrations = DEMONSTRATIONS if demonstrations is None else demonstrations
+    frames, qs = [], []
+    for demo, segments in demonstrations.items():
+        q, labels = _true_path(scene, segments)
+        frames.append(
+            pd.DataFrame({"demo": demo, "t": np.arange(len(q)) / RATE_HZ, "state": labels})
+        )
+        qs.append(q)
+    return TruePaths(pd.concat(frames, ignore_index=True), np.concatenate(qs))
+
+
+def measure(paths: TruePaths, seed: int, scene: Scene = SPINDLE_SCENE) -> SimulatedTask:
+    """Add Polhemus-like measurement noise (seeded) to noise-free paths."""
+    rng = np.random.default_rng(seed)
+    measured = paths.q + rng.normal(size=paths.q.shape) * np.array(NOISE_SD)
+    demonstrations = paths.frame.copy()
+    for k, column in enumerate(("y", "z", "theta", "delta")):
+        demonstrations[column] = measured[:, k]
+    truth = pd.DataFrame(
+        [scene.params(name) for name in scene.constraints], columns=list(PARAMETER_NAMES)
+    )
+    truth.insert(0, "constraint", list(scene.constraints))
+    return SimulatedTask(spindle_task(scene), demonstrations, truth, paths.q)
+
+
 def simulate_spindle(seed: int = 0, scene: Scene = SPINDLE_SCENE, demonstrations=None):
     """Simulate the six spindle-insertion demonstrations with measurement noise.
 
@@ -391,33 +434,4 @@ def simulate_spindle(seed: int = 0, scene: Scene = SPINDLE_SCENE, demonstrations
     -------
     SimulatedTask
     """
-    demonstrations = DEMONSTRATIONS if demonstrations is None else demonstrations
-    rng = np.random.default_rng(seed)
-    frames, true_qs = [], []
-    for demo, segments in demonstrations.items():
-        true_q, labels = _true_path(scene, segments)
-        measured = true_q + rng.normal(size=true_q.shape) * np.array(NOISE_SD)
-        frames.append(
-            pd.DataFrame(
-                {
-                    "demo": demo,
-                    "t": np.arange(len(true_q)) / RATE_HZ,
-                    "state": labels,
-                    "y": measured[:, 0],
-                    "z": measured[:, 1],
-                    "theta": measured[:, 2],
-                    "delta": measured[:, 3],
-                }
-            )
-        )
-        true_qs.append(true_q)
-    truth = pd.DataFrame(
-        [scene.params(name) for name in scene.constraints], columns=list(PARAMETER_NAMES)
-    )
-    truth.insert(0, "constraint", list(scene.constraints))
-    return SimulatedTask(
-        task=spindle_task(scene),
-        demonstrations=pd.concat(frames, ignore_index=True),
-        truth=truth,
-        true_q=np.concatenate(true_qs),
-    )
+    return measure(true_paths(scene, demonstrations), seed, scene)

@@ -1,0 +1,84 @@
+r"""The accuracy limit: the KCR (Kanatani–Cramér–Rao) bound of every parameter.
+
+For the first-order likelihood of :mod:`cspace_bayes.likelihood`, the Fisher
+information of the flat parameter vector is
+
+.. math::
+
+    \mathcal{I} = \sum_i H_i^\top (G_i \Sigma G_i^\top)^{-1} H_i + \frac{1}{L^2} P,
+    \qquad H_i = \partial r_i / \partial\,\text{params}, \quad G_i = \partial r_i / \partial q,
+
+summed over every sample and every state (shared features counted once), with
+the weak prior precision :math:`P/L^2` on the lengths so that directions the data
+do not reach stay finite instead of hidden. The bound on the covariance is
+:math:`\mathcal{I}^{-1}`; standard deviations of each constraint's
+``(b, c, d, e, f)`` and of its normal angle follow by the delta method.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cspace_bayes.likelihood import Layout, constraint_params
+
+__all__ = ["KCRBound", "fisher_information", "kcr_bound"]
+
+
+class KCRBound(NamedTuple):
+    """KCR standard deviations per constraint.
+
+    ``sd`` is (m, 5) for ``(b, c, d, e, f)``; ``angle_sd`` is (m,) for the normal
+    angle ``atan2(f, e)`` in radians; ``cov`` is the flat covariance bound.
+    """
+
+    sd: np.ndarray
+    angle_sd: np.ndarray
+    cov: np.ndarray
+
+
+def fisher_information(layout: Layout, flat, length_scale: float) -> np.ndarray:
+    """Fisher information of the flat parameter vector, with the weak prior's precision."""
+    noise_var = jnp.asarray(layout.noise_var)
+
+    @jax.jit
+    def information(x):
+        total = jnp.zeros((layout.size, layout.size))
+        for group in layout.groups:
+            phis = tuple(layout.models[k].phi for k in group.constraints)
+
+            def residual(q, x, phis=phis, group=group):
+                params = constraint_params(layout, x)
+                return jnp.stack(
+                    [phi(q, params[k]) for phi, k in zip(phis, group.constraints, strict=True)]
+                )
+
+            q = jnp.asarray(group.q)
+            h = jax.vmap(jax.jacfwd(residual, argnums=1), (0, None))(q, x)  # (n, k, P)
+            g = jax.vmap(jax.jacfwd(residual, argnums=0), (0, None))(q, x)  # (n, k, 4)
+            s = jnp.einsum("nki,i,nli->nkl", g, noise_var, g)
+            total = total + jnp.einsum("nkp,nkq->pq", h, jnp.linalg.solve(s, h))
+        return total
+
+    info = np.asarray(information(jnp.asarray(flat)))
+    nv = len(layout.vertices)
+    lengths = np.r_[np.ones(2 * nv), np.tile([1.0, 0.0], len(layout.edges))]
+    return info + np.diag(lengths / length_scale**2)
+
+
+def kcr_bound(layout: Layout, flat, length_scale: float) -> KCRBound:
+    """The KCR bound at parameters ``flat`` (the truth, for a benchmark; an estimate otherwise)."""
+    cov = np.linalg.inv(fisher_information(layout, flat, length_scale))
+    flat = jnp.asarray(flat)
+    jac = np.asarray(jax.jacfwd(lambda x: constraint_params(layout, x))(flat)).reshape(
+        -1, layout.size
+    )
+    sd = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jac, cov, jac), 0.0)).reshape(-1, 5)
+    # The normal angle of each constraint is its edge's alpha.
+    nv = len(layout.vertices)
+    alpha_index = 2 * nv + 2 * np.asarray(layout.edge_of) + 1
+    angle_sd = np.sqrt(np.diag(cov)[alpha_index])
+    return KCRBound(sd=sd, angle_sd=angle_sd, cov=cov)

@@ -1,0 +1,115 @@
+"""The first-order likelihood against the exact distance to the C-surfaces, and the KCR bound."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cspace_bayes import build_problem
+from cspace_bayes.data import demonstrations_from_frame
+from cspace_bayes.kcr import fisher_information, kcr_bound
+from cspace_bayes.likelihood import constraint_params, log_likelihood, make_layout
+from cspace_bayes.projection import project
+
+
+def true_flat(layout, truth):
+    vertex_cd = np.zeros((len(layout.vertices), 2))
+    edge = np.zeros((len(layout.edges), 2))
+    for k in range(len(layout.constraints)):
+        b, c, d, e, f = truth[k]
+        vertex_cd[layout.vertex_of[k]] = [c, d]
+        edge[layout.edge_of[k]] = [b, math.atan2(f, e)]
+    return np.r_[vertex_cd.ravel(), edge.ravel()]
+
+
+@pytest.fixture(scope="module")
+def problem(spindle):
+    return build_problem(
+        spindle.task, demonstrations_from_frame(spindle.demonstrations, spindle.task)
+    )
+
+
+@pytest.fixture(scope="module")
+def truth(spindle, problem):
+    return spindle.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
+
+
+@pytest.mark.parametrize("mode", ["joint", "independent"])
+def test_layout_reproduces_every_constraint(problem, truth, mode):
+    layout = make_layout(problem, mode)
+    flat = true_flat(layout, truth)
+    np.testing.assert_allclose(constraint_params(layout, flat), truth, atol=1e-15)
+    if mode == "joint":  # shared features: edge 3 (h-3, j-3), vertices b and d
+        assert len(layout.edges) < len(problem.constraints)
+        assert layout.edge_of[0] == layout.edge_of[1]
+
+
+def test_noise_free_data_have_zero_misfit_at_the_truth(spindle, problem, truth):
+    df = spindle.demonstrations.copy()
+    df[["y", "z", "theta", "delta"]] = spindle.true_q
+    clean = build_problem(spindle.task, demonstrations_from_frame(df, spindle.task))
+    layout = make_layout(clean, "joint")
+    flat = jnp.asarray(true_flat(layout, truth))
+    value, grad = jax.jit(jax.value_and_grad(lambda x: log_likelihood(layout, x)))(flat)
+    assert abs(float(value)) < 1e-12
+    assert np.max(np.abs(grad)) < 1e-6
+
+
+def test_first_order_term_is_the_exact_mahalanobis_distance_to_the_intersection(
+    spindle, problem, truth
+):
+    """Against the exact nearest point on M_i (projection in the metric of Σ)."""
+    layout = make_layout(problem, "joint")
+    flat = jnp.asarray(true_flat(layout, truth))
+    terms = jax.jit(lambda x: log_likelihood(layout, x, per_sample=True))(flat)
+    params = constraint_params(layout, flat)
+    sigma = jnp.diag(jnp.asarray(layout.noise_var))
+    # One group of each size (1, 2 and 3 constraints) keeps the test quick.
+    chosen = {len(g.constraints): i for i, g in enumerate(layout.groups)}
+    for i in chosen.values():
+        group, term = layout.groups[i], terms[i]
+        q = jnp.asarray(group.q[:40])
+
+        def residual(x, group=group):
+            return jnp.stack([layout.models[k].phi(x, params[k]) for k in group.constraints])
+
+        x, r = jax.vmap(lambda qi, residual=residual: project(residual, qi, sigma))(q)
+        assert np.max(np.abs(r)) < 1e-12
+        d = q - x
+        exact = jnp.einsum("ni,i,ni->n", d, 1 / jnp.asarray(layout.noise_var), d)
+        # First order in noise/curvature: 0.76 mm against lever arms of 0.5 m.
+        np.testing.assert_allclose(-2 * np.asarray(term[:40]), exact, rtol=2e-2, atol=1e-6)
+
+
+def test_misfit_is_chi_square_at_the_truth(problem, truth):
+    """Each sample's −2 log p is χ² with k degrees of freedom: its mean is Σk."""
+    layout = make_layout(problem, "joint")
+    terms = jax.jit(lambda x: log_likelihood(layout, x, per_sample=True))(
+        jnp.asarray(true_flat(layout, truth))
+    )
+    total = -2 * sum(float(jnp.sum(t)) for t in terms)
+    dof = sum(len(g.q) * len(g.constraints) for g in layout.groups)
+    assert abs(total - dof) < 4 * math.sqrt(2 * dof)
+
+
+def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
+    joint = make_layout(problem, "joint")
+    independent = make_layout(problem, "independent")
+    kj = kcr_bound(joint, true_flat(joint, truth), 1.0)
+    ki = kcr_bound(independent, true_flat(independent, truth), 1.0)
+    assert np.all(np.isfinite(kj.sd)) and np.all(np.isfinite(ki.sd))
+    # Sharing features never loses information.
+    assert np.all(kj.sd[:, :3] <= ki.sd[:, :3] * (1 + 1e-6))
+    names = list(problem.constraints)
+    # The widely visited floor b-10 is determined to well under 2 mm; the confined wall
+    # c-15 and the straight-line ramp c-13 are not.
+    assert kj.sd[names.index("b-10"), :3].max() < 0.002
+    assert kj.sd[names.index("c-15"), :3].max() > 0.004
+    assert kj.sd[names.index("c-13"), :3].max() > 0.004
+    # Twice the data: information doubles, so the bound falls by √2 (up to the weak prior).
+    doubled = joint._replace(groups=tuple(g._replace(q=np.r_[g.q, g.q]) for g in joint.groups))
+    info1 = fisher_information(joint, true_flat(joint, truth), 1e6)
+    info2 = fisher_information(doubled, true_flat(joint, truth), 1e6)
+    np.testing.assert_allclose(info2, 2 * info1, rtol=1e-9, atol=1e-6)
