@@ -132,3 +132,39 @@ def test_console_script_runs(simulated, tmp_path):
     assert missing.returncode == 2
     assert "nope.toml: cannot read the task file" in missing.stderr
     assert not np.any([p.name == "R" for p in tmp_path.iterdir()])
+
+
+def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
+    out = tmp_path / "R"
+    args = ["fit", str(simulated / "task.toml"), str(simulated / "demonstrations.csv")]
+    assert main([*args, "--out", str(out), "--method", "map"]) == 0
+    summary = pd.read_csv(out / "summary.csv")
+    assert (summary.method == "map").all()
+    assert summary[["mean", "sd", "q05", "q95"]].notna().all().all()
+    assert summary[["r_hat", "ess_bulk", "ess_tail"]].isna().all().all()
+    assert not (out / "posterior.nc").exists()
+    truth = pd.read_csv(simulated / "truth.csv").set_index("constraint")
+    b10 = summary[summary.constraint == "b-10"].set_index("parameter")
+    # The widely visited floor is found to within 4 Laplace sds of the truth.
+    for p in "bcd":
+        assert abs(b10.loc[p, "mean"] - truth.loc["b-10", p]) < 4 * b10.loc[p, "sd"]
+
+
+def test_fit_nuts_writes_a_posterior(tmp_path):
+    from cspace_bayes.task import task_to_toml
+    from tests.test_posterior import small_data
+
+    problem = small_data(3)
+    (tmp_path / "task.toml").write_text(task_to_toml(problem.task))
+    problem.demos.frame.to_csv(tmp_path / "data.csv", index=False)
+    out = tmp_path / "R"
+    args = ["fit", str(tmp_path / "task.toml"), str(tmp_path / "data.csv"), "--out", str(out)]
+    assert main([*args, "--chains", "2", "--draws", "200", "--warmup", "200", "--seed", "1"]) == 0
+    import arviz as az
+
+    posterior = az.from_netcdf(out / "posterior.nc").posterior
+    assert posterior["d"].dims == ("chain", "draw", "constraint")
+    assert posterior.sizes == {"chain": 2, "draw": 200, "constraint": 2}
+    summary = pd.read_csv(out / "summary.csv")
+    assert summary[["q05", "q95", "r_hat", "ess_bulk", "ess_tail"]].notna().all().all()
+    assert (summary.q05 < summary["mean"]).all() and (summary["mean"] < summary.q95).all()

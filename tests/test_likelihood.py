@@ -61,7 +61,7 @@ def test_first_order_term_is_the_exact_mahalanobis_distance_to_the_intersection(
     spindle, problem, truth
 ):
     """Against the exact nearest point on M_i (projection in the metric of Σ)."""
-    layout = make_layout(problem, "joint")
+    layout = make_layout(problem, "joint", fast=False)  # per-group terms, in group order
     flat = jnp.asarray(true_flat(layout, truth))
     terms = jax.jit(lambda x: log_likelihood(layout, x, per_sample=True))(flat)
     params = constraint_params(layout, flat)
@@ -113,3 +113,17 @@ def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
     info1 = fisher_information(joint, true_flat(joint, truth), 1e6)
     info2 = fisher_information(doubled, true_flat(joint, truth), 1e6)
     np.testing.assert_allclose(info2, 2 * info1, rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["joint", "independent"])
+def test_fast_path_equals_the_general_path(problem, mode, rng):
+    fast, general = make_layout(problem, mode), make_layout(problem, mode, fast=False)
+    assert fast.batches is not None and general.batches is None
+    flat = jnp.asarray(rng.normal(size=fast.size) * 0.3)
+
+    def both(layout):
+        return jax.jit(jax.value_and_grad(lambda x: log_likelihood(layout, x)))(flat)
+
+    (va, ga), (vb, gb) = both(fast), both(general)
+    assert float(va) == pytest.approx(float(vb), rel=1e-12)
+    np.testing.assert_allclose(ga, gb, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(gb))))

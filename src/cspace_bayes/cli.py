@@ -94,6 +94,7 @@ def _fit(args) -> int:
         chains=args.chains,
         draws=args.draws,
         warmup=args.warmup,
+        progress=args.method == "nuts" and sys.stderr.isatty(),
     )
     save_results(result, args.out)
     table = result.estimates()
@@ -102,7 +103,10 @@ def _fit(args) -> int:
     with _pandas_print_options():
         print(f"{result.method} estimates of {len(table)} constraints ({len(demos)} samples):")
         print(table.to_string(float_format=lambda v: f"{v:9.4f}"))
-    print(f"wrote {args.out}/summary.csv and flags.csv")
+    written = "summary.csv, flags.csv" + (
+        " and posterior.nc" if result.posterior is not None else ""
+    )
+    print(f"wrote {args.out}/{written}")
     return 0
 
 

@@ -1,15 +1,45 @@
-"""One entry point for every estimator: :func:`fit`."""
+"""One entry point for every estimator: :func:`fit`.
+
+The pipeline of ``map`` and ``nuts``: a noise-aware algebraic start for each
+constraint (:mod:`cspace_bayes.fns`, or TLS-free zeros for a model without a
+linear form), the posterior mode (:func:`cspace_bayes.posterior.find_mode`),
+then either the Laplace standard deviations (``map``) or NUTS from the mode
+(``nuts``). Reported normals follow SPEC §2's sign convention.
+"""
 
 from __future__ import annotations
 
+from statistics import NormalDist
+
+import numpy as np
+import pandas as pd
+
 from cspace_bayes.errors import InputError
+from cspace_bayes.fns import fns_params
+from cspace_bayes.likelihood import constraint_params, make_layout
+from cspace_bayes.models import PARAMETER_NAMES
+from cspace_bayes.orientation import flip, orient_all
+from cspace_bayes.posterior import find_mode, initial_flat, laplace_cov, run_nuts
 from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
 from cspace_bayes.tls import fit_tls
 
-__all__ = ["METHODS", "fit"]
+__all__ = ["METHODS", "MODES", "fit", "starting_estimates"]
 
 METHODS = ("tls", "map", "nuts")
+MODES = ("joint", "independent")
+
+
+def starting_estimates(problem: Problem) -> np.ndarray:
+    """Per-constraint starting values (m, 5): FNS on the linear form, oriented."""
+    start = np.zeros((len(problem.constraints), 5))
+    start[:, 3] = 1.0  # a model without a linear form starts from a unit normal (1, 0)
+    for m, model in enumerate(problem.models):
+        if model.linear_form is not None:
+            start[m] = fns_params(model, problem.q[problem.data_set(m)], problem.noise_sd)
+    flips, _ = orient_all(problem, start)
+    start[flips] = flip(start[flips])
+    return start
 
 
 def fit(
@@ -21,6 +51,7 @@ def fit(
     chains: int = 4,
     draws: int = 1000,
     warmup: int = 1000,
+    progress: bool = False,
 ) -> FitResult:
     """Estimate every constraint of ``problem``.
 
@@ -36,7 +67,9 @@ def fit(
         constraints together; ``independent`` fits each constraint on its own
         data set, as the paper does.
     seed, chains, draws, warmup
-        Settings of ``nuts``.
+        Settings of ``nuts``; ``seed`` makes a run repeatable.
+    progress : bool
+        Show numpyro's progress bar while sampling.
 
     Returns
     -------
@@ -44,8 +77,107 @@ def fit(
     """
     if method not in METHODS:
         raise InputError(f"method {method!r} is unknown; use one of {', '.join(METHODS)}")
-    if mode not in ("joint", "independent"):
-        raise InputError(f"mode {mode!r} is unknown; use joint or independent")
+    if mode not in MODES:
+        raise InputError(f"mode {mode!r} is unknown; use one of {', '.join(MODES)}")
     if method == "tls":
         return fit_tls(problem)
-    raise InputError(f"method {method!r} is not available yet; use --method tls")
+    length_scale = problem.task.length_scale
+    layout = make_layout(problem, mode)
+    start = initial_flat(layout, starting_estimates(problem), length_scale)
+    found = find_mode(layout, start, length_scale)
+    params = np.array(constraint_params(layout, found.flat))
+    flips, rules = orient_all(problem, params)
+    params[flips] = flip(params[flips])
+    if method == "map":
+        _, sd = laplace_cov(layout, found)
+        # The Laplace approximation's 90 % interval: mean ± 1.645 sd.
+        half = (NormalDist().inv_cdf(0.95) * sd).reshape(-1)
+        stats = pd.DataFrame(
+            {
+                "q05": params.reshape(-1) - half,
+                "q95": params.reshape(-1) + half,
+                "r_hat": np.nan,
+                "ess_bulk": np.nan,
+                "ess_tail": np.nan,
+            }
+        )
+        return FitResult(
+            method="map",
+            problem=problem,
+            params=params,
+            sd=sd,
+            orientation=rules,
+            stats=stats,
+            mode=found,
+        )
+    samples = run_nuts(
+        layout,
+        found,
+        length_scale,
+        seed=seed,
+        chains=chains,
+        draws=draws,
+        warmup=warmup,
+        progress=progress,
+    )
+    draws_ = np.array(samples.params)
+    draws_[:, :, flips] = flip(draws_[:, :, flips])
+    posterior = _datatree(problem, draws_, samples.stats, mode=mode, seed=seed)
+    stats = _posterior_stats(posterior, problem.constraints)
+    return FitResult(
+        method="nuts",
+        problem=problem,
+        params=draws_.mean(axis=(0, 1)),
+        sd=draws_.std(axis=(0, 1), ddof=1),
+        orientation=rules,
+        stats=stats,
+        posterior=posterior,
+        mode=found,
+    )
+
+
+def _datatree(problem: Problem, draws: np.ndarray, stats: dict, *, mode: str, seed: int):
+    """The ArviZ DataTree of SPEC §3: posterior ``b c d e f``, dims (chain, draw, constraint)."""
+    import arviz as az
+
+    names = list(problem.constraints)
+    specs = [problem.task.constraints[n] for n in names]
+    return az.from_dict(
+        {
+            "posterior": {p: draws[..., k] for k, p in enumerate(PARAMETER_NAMES)},
+            "sample_stats": stats,
+            "constant_data": {
+                "model": np.array([c.model.name for c in specs]),
+                "vertex": np.array([c.vertex.name for c in specs]),
+                "edge": np.array([c.edge.name for c in specs]),
+                "vertex_part": np.array([c.vertex.part for c in specs]),
+                "edge_part": np.array([c.edge.part for c in specs]),
+            },
+        },
+        dims={
+            **{p: ["constraint"] for p in PARAMETER_NAMES},
+            **{k: ["constraint"] for k in ("model", "vertex", "edge", "vertex_part", "edge_part")},
+        },
+        coords={"constraint": names},
+        attrs={
+            "posterior": {"method": "nuts", "mode": mode, "seed": seed, "task": problem.task.name}
+        },
+    )
+
+
+def _posterior_stats(posterior, constraints) -> pd.DataFrame:
+    """q05, q95, r_hat, ess_bulk, ess_tail per (constraint, parameter), from ArviZ."""
+    import arviz as az
+
+    table = az.summary(posterior, ci_prob=0.9, ci_kind="eti", round_to="none")
+    rows = [f"{p}[{c}]" for c in constraints for p in PARAMETER_NAMES]
+    table = table.loc[rows]
+    return pd.DataFrame(
+        {
+            "q05": table["eti90_lb"].to_numpy(dtype=float),
+            "q95": table["eti90_ub"].to_numpy(dtype=float),
+            "r_hat": table["r_hat"].to_numpy(dtype=float),
+            "ess_bulk": table["ess_bulk"].to_numpy(dtype=float),
+            "ess_tail": table["ess_tail"].to_numpy(dtype=float),
+        }
+    )

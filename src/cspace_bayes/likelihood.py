@@ -37,7 +37,15 @@ import numpy as np
 from cspace_bayes.problem import Problem
 from cspace_bayes.task import Feature
 
-__all__ = ["Group", "Layout", "constraint_params", "log_likelihood", "make_layout"]
+__all__ = [
+    "Batch",
+    "Group",
+    "Layout",
+    "constraint_params",
+    "log_likelihood",
+    "make_layout",
+    "whitened_residuals",
+]
 
 
 class Group(NamedTuple):
@@ -46,6 +54,21 @@ class Group(NamedTuple):
     q: np.ndarray
     constraints: tuple[int, ...]
     label: str
+
+
+class Batch(NamedTuple):
+    r"""Every sample whose state holds ``k`` constraints, for the fast path.
+
+    Arrays keep the sample axis last, so that the arithmetic vectorises.
+    ``constraint[j]`` (n,) is each sample's j-th constraint, ``xi[j]`` (5, n) its
+    model's :math:`\xi(q_i)` and ``jac[j]`` (5, 4, n) its :math:`\partial\xi/\partial q`
+    (JAX), so that :math:`r_j = \xi_j^\top\beta_j` and :math:`G_j = \beta_j^\top J_j`
+    exactly.
+    """
+
+    constraint: np.ndarray  # (k, n)
+    xi: np.ndarray  # (k, 5, n)
+    jac: np.ndarray  # (k, 5, 4, n)
 
 
 class Layout(NamedTuple):
@@ -62,6 +85,7 @@ class Layout(NamedTuple):
     edge_of: np.ndarray  # (m,) index into edges
     groups: tuple[Group, ...]
     noise_var: np.ndarray  # (4,)
+    batches: tuple[Batch, ...] | None = None  # the fast path, when every model is linear
 
     @property
     def size(self) -> int:
@@ -82,8 +106,13 @@ class Layout(NamedTuple):
         )
 
 
-def make_layout(problem: Problem, mode: str = "joint") -> Layout:
-    """Arrange ``problem`` for the likelihood, sharing features (``joint``) or not."""
+def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Layout:
+    """Arrange ``problem`` for the likelihood, sharing features (``joint``) or not.
+
+    With ``fast`` (and every model having a linear form) the linear-form moments
+    are precomputed, which makes each evaluation a few small contractions; the
+    result is the same as the general path to rounding.
+    """
     m = len(problem.constraints)
     if mode == "joint":
         features = problem.features
@@ -105,6 +134,10 @@ def make_layout(problem: Problem, mode: str = "joint") -> Layout:
         )
     else:
         raise ValueError(f"mode must be 'joint' or 'independent', not {mode!r}")
+    noise_var = np.asarray(problem.noise_sd, dtype=np.float64) ** 2
+    batches = None
+    if fast and all(model.linear_form is not None for model in problem.models):
+        batches = _batches(groups, problem.models)
     return Layout(
         constraints=problem.constraints,
         models=problem.models,
@@ -113,8 +146,30 @@ def make_layout(problem: Problem, mode: str = "joint") -> Layout:
         vertex_of=vertex_of,
         edge_of=edge_of,
         groups=groups,
-        noise_var=np.asarray(problem.noise_sd, dtype=np.float64) ** 2,
+        noise_var=noise_var,
+        batches=batches,
     )
+
+
+def _batches(groups, models) -> tuple[Batch, ...]:
+    """Precompute the linear-form moments, samples of equal ``k`` side by side."""
+    out = []
+    for k in sorted({len(g.constraints) for g in groups}):
+        members = [g for g in groups if len(g.constraints) == k]
+        constraint = np.concatenate(
+            [np.repeat(np.array(g.constraints)[:, None], len(g.q), axis=1) for g in members], axis=1
+        )
+        xi, jac = [[] for _ in range(k)], [[] for _ in range(k)]
+        for g in members:
+            q = jnp.asarray(g.q)
+            for j, m in enumerate(g.constraints):
+                form = models[m].linear_form
+                xi[j].append(np.asarray(jax.vmap(form.xi)(q)))  # (n, 5)
+                jac[j].append(np.asarray(jax.vmap(jax.jacfwd(form.xi))(q)))  # (n, 5, 4)
+        xi = np.stack([np.concatenate(x).T for x in xi])
+        jac = np.stack([np.moveaxis(np.concatenate(x), 0, -1) for x in jac])
+        out.append(Batch(constraint, np.ascontiguousarray(xi), np.ascontiguousarray(jac)))
+    return tuple(out)
 
 
 def constraint_params(layout: Layout, flat):
@@ -126,25 +181,71 @@ def constraint_params(layout: Layout, flat):
     return jnp.column_stack([b, cd[:, 0], cd[:, 1], jnp.cos(alpha), jnp.sin(alpha)])
 
 
-def _group_quadratic(phis, q, params, noise_var):
-    """Per sample ``r^T (G Σ G^T)^{-1} r`` for one group (k constraints)."""
+def _whiten(r, s):
+    """:math:`L^{-1} r` with :math:`L L^\\top = s`, sample axis last: r (k, n), s (k, k, n).
+
+    An unrolled Cholesky solve in elementwise arithmetic: for the k ≤ 4 of a
+    planar task it vectorises over samples far better than a batched factorisation.
+    """
+    k = r.shape[0]
+    chol = [[None] * k for _ in range(k)]
+    out = []
+    for i in range(k):
+        for j in range(i + 1):
+            acc = s[i, j]
+            for m in range(j):
+                acc = acc - chol[i][m] * chol[j][m]
+            chol[i][j] = jnp.sqrt(acc) if i == j else acc / chol[j][j]
+        acc = r[i]
+        for m in range(i):
+            acc = acc - chol[i][m] * out[m]
+        out.append(acc / chol[i][i])
+    return jnp.stack(out, axis=-1)
+
+
+def _group_whitened(phis, q, params, noise_var):
+    """Whitened residuals of one group from φ and JAX's ∂φ/∂q (any model)."""
 
     def residual(x):
         return jnp.stack([phi(x, p) for phi, p in zip(phis, params, strict=True)])
 
     r = jax.vmap(residual)(q)  # (n, k)
     g = jax.vmap(jax.jacfwd(residual))(q)  # (n, k, 4)
-    s = jnp.einsum("nki,i,nli->nkl", g, noise_var, g)
-    k = r.shape[1]
-    if k == 1:
-        return r[:, 0] ** 2 / s[:, 0, 0]
-    if k == 2:  # closed-form 2×2 inverse: faster than a batched solve
-        a, b, d = s[:, 0, 0], s[:, 0, 1], s[:, 1, 1]
-        det = a * d - b * b
-        return (d * r[:, 0] ** 2 - 2 * b * r[:, 0] * r[:, 1] + a * r[:, 1] ** 2) / det
-    chol = jnp.linalg.cholesky(s)
-    w = jax.scipy.linalg.solve_triangular(chol, r[..., None], lower=True)[..., 0]
-    return jnp.sum(w**2, axis=1)
+    return _whiten(r.T, jnp.einsum("nki,i,nli->kln", g, noise_var, g))
+
+
+def _batch_whitened(batch: Batch, betas_t, noise_var):
+    """The same from the precomputed moments; ``betas_t`` (5, m) per constraint."""
+    b = betas_t[:, batch.constraint]  # (5, k, n): each sample's beta of each slot
+    r = jnp.stack([jnp.sum(batch.xi[j] * b[:, j], axis=0) for j in range(len(batch.xi))])
+    g = jnp.stack([jnp.sum(batch.jac[j] * b[:, None, j], axis=0) for j in range(len(batch.xi))])
+    s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
+    return _whiten(r, s)
+
+
+def whitened_residuals(layout: Layout, flat):
+    """Whitened residuals :math:`L_i^{-1} r_i`, a list of (n, k) arrays.
+
+    One array per group, in the order of ``layout.groups`` (general path), or one
+    per batch of equal ``k`` (fast path).
+
+    Their squares sum to :math:`\\sum_i r_i^\\top (G_i \\Sigma G_i^\\top)^{-1} r_i`; at the
+    truth each entry is N(0, 1) to first order.
+    """
+    params = constraint_params(layout, flat)
+    noise_var = jnp.asarray(layout.noise_var)
+    if layout.batches is not None:
+        betas_t = jnp.stack(
+            [m.linear_form.beta_from_params(p) for m, p in zip(layout.models, params, strict=True)],
+            axis=1,
+        )
+        return [_batch_whitened(batch, betas_t, noise_var) for batch in layout.batches]
+    out = []
+    for group in layout.groups:
+        phis = tuple(layout.models[k].phi for k in group.constraints)
+        p = [params[k] for k in group.constraints]
+        out.append(_group_whitened(phis, jnp.asarray(group.q), p, noise_var))
+    return out
 
 
 def log_likelihood(layout: Layout, flat, per_sample: bool = False):
@@ -155,15 +256,10 @@ def log_likelihood(layout: Layout, flat, per_sample: bool = False):
     layout : Layout
     flat : jax.Array, shape (layout.size,)
     per_sample : bool
-        Return the list of per-group arrays of per-sample terms instead of the sum.
+        Return the per-sample terms instead of the sum, one array for each array
+        of :func:`whitened_residuals`.
     """
-    params = constraint_params(layout, flat)
-    noise_var = jnp.asarray(layout.noise_var)
-    terms = []
-    for group in layout.groups:
-        phis = tuple(layout.models[k].phi for k in group.constraints)
-        p = [params[k] for k in group.constraints]
-        terms.append(-0.5 * _group_quadratic(phis, jnp.asarray(group.q), p, noise_var))
+    terms = [-0.5 * jnp.sum(e**2, axis=1) for e in whitened_residuals(layout, flat)]
     if per_sample:
         return terms
     return sum(jnp.sum(t) for t in terms)

@@ -16,7 +16,7 @@ import numpy as np
 
 from cspace_bayes.models import ConstraintModel
 
-__all__ = ["APPROACH_WINDOW", "approach_samples", "flip", "orient"]
+__all__ = ["APPROACH_WINDOW", "approach_samples", "flip", "orient", "orient_all"]
 
 #: Samples before each activation that count as "just before": 0.1 s at the paper's 120 Hz.
 APPROACH_WINDOW = 12
@@ -93,3 +93,24 @@ def orient(
         if abs(phi.mean()) > APPROACH_Z * se:
             return (params if phi.mean() > 0 else flip(params)), "approach"
     return (params if _angle_rule(params) else flip(params)), "angle"
+
+
+def orient_all(problem, params: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Which constraints of ``problem`` to flip so that ``params`` (m, 5) follow SPEC §2.
+
+    Returns
+    -------
+    flips : numpy.ndarray of bool, shape (m,)
+    rules : tuple of str
+        The rule that decided each ("approach" or "angle").
+    """
+    flips, rules = np.zeros(len(problem.constraints), dtype=bool), []
+    demo = problem.demos.demo
+    for m, model in enumerate(problem.models):
+        holds = np.zeros(len(problem.q), dtype=bool)
+        holds[problem.data_set(m)] = True
+        approach = approach_samples(holds, demo)
+        oriented, rule = orient(params[m], model, problem.q[approach], problem.noise_sd)
+        flips[m] = not np.allclose(oriented, params[m])
+        rules.append(rule)
+    return flips, tuple(rules)

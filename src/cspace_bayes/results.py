@@ -51,6 +51,9 @@ class FitResult:
         The ArviZ DataTree of a sampled posterior.
     flags : pandas.DataFrame or None
         The diagnostics table (SPEC §3 ``flags.csv``); ``None`` until checked.
+    mode : object or None
+        For ``map`` and ``nuts``, the posterior mode found on the way
+        (:class:`cspace_bayes.posterior.Mode`).
     """
 
     method: str
@@ -61,6 +64,7 @@ class FitResult:
     stats: pd.DataFrame | None = None
     posterior: object | None = None
     flags: pd.DataFrame | None = field(default=None)
+    mode: object | None = None
 
     @property
     def constraints(self) -> tuple[str, ...]:

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.errors import InputError
-from cspace_bayes.orientation import approach_samples, orient
+from cspace_bayes.orientation import flip, orient_all
 from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
 
@@ -54,19 +54,13 @@ def fit_tls(problem: Problem) -> FitResult:
         When a constraint's model has no linear form.
     """
     params = np.empty((len(problem.constraints), 5))
-    rules = []
-    demo = problem.demos.demo
     for m, (name, model) in enumerate(zip(problem.constraints, problem.models, strict=True)):
         if model.linear_form is None:
             raise InputError(
                 f"{problem.task.source}: constraint {name!r} uses model {model.name!r}, which has "
                 "no linear form, so --method tls cannot fit it; use --method map or nuts"
             )
-        samples = problem.data_set(m)
-        estimate = tls_params(model, problem.q[samples])
-        holds = np.zeros(len(problem.q), dtype=bool)
-        holds[samples] = True
-        approach = approach_samples(holds, demo)
-        params[m], rule = orient(estimate, model, problem.q[approach], problem.noise_sd)
-        rules.append(rule)
-    return FitResult(method="tls", problem=problem, params=params, orientation=tuple(rules))
+        params[m] = tls_params(model, problem.q[problem.data_set(m)])
+    flips, rules = orient_all(problem, params)
+    params[flips] = flip(params[flips])
+    return FitResult(method="tls", problem=problem, params=params, orientation=rules)

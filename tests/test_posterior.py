@@ -1,0 +1,132 @@
+"""MAP and NUTS: exact on noise-free data, near the truth with noise, ArviZ-ready output."""
+
+import math
+
+import arviz as az
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+from cspace_bayes import build_problem
+from cspace_bayes.data import demonstrations_from_frame
+from cspace_bayes.fit import fit
+from cspace_bayes.kcr import kcr_bound
+from cspace_bayes.likelihood import make_layout
+from cspace_bayes.models import MODELS
+from cspace_bayes.store import save_results
+from cspace_bayes.task import Constraint, Feature, Task
+
+NOISE = np.array([0.00076, 0.00076, math.radians(0.15), 0.00076])
+# A body vertex on a floor, then the same vertex against a wall (shared vertex "b"),
+# with θ swept widely: every parameter is determined.
+FLOOR = np.array([0.2, 0.1, -0.011, 0.0, 1.0])
+WALL = np.array([-0.12, 0.1, -0.011, 1.0, 0.0])
+
+
+def small_task(length_scale=1.0):
+    model = MODELS["body_vertex_edge"]
+    vertex = Feature("body", "vertex", "b")
+    return Task(
+        name="two-surfaces",
+        angle_unit="rad",
+        noise_sd=NOISE,
+        tolerance_length=0.002,
+        tolerance_angle=math.radians(1.0),
+        constraints={
+            "b-10": Constraint("b-10", model, vertex, Feature("environment", "edge", "10")),
+            "b-8": Constraint("b-8", model, vertex, Feature("environment", "edge", "8")),
+        },
+        states={"2": (), "8": ("b-10",), "9": ("b-8",), "28": ("b-10", "b-8")},
+        length_scale=length_scale,
+    )
+
+
+def solve(params, q, coordinate):
+    """Move ``coordinate`` (0 = y, 1 = z) of each q so that the constraint holds (φ is affine)."""
+    model = MODELS["body_vertex_edge"]
+    phi = jax.vmap(model.phi, (0, None))(q, params)
+    slope = jax.vmap(jax.grad(model.phi), (0, None))(q, params)[:, coordinate]
+    q = q.copy()
+    q[:, coordinate] -= np.asarray(phi / slope)
+    return q
+
+
+def small_data(seed, n=150, noise=True, length_scale=1.0):
+    rng = np.random.default_rng(seed)
+    theta = np.radians(np.linspace(-20, 35, n)) + 0.02 * np.sin(np.arange(n) / 7)
+    floor = solve(
+        FLOOR, np.column_stack([np.linspace(0, 0.1, n), np.zeros(n), theta, 0 * theta]), 1
+    )
+    wall = solve(
+        WALL, np.column_stack([np.zeros(n), np.linspace(0.3, 0.4, n), theta, 0 * theta]), 0
+    )
+    approach_floor = floor[:12] + np.array([0, 0.004, 0, 0])  # above the floor: φ > 0
+    approach_wall = wall[:12] + np.array([0.004, 0, 0, 0])
+    q = np.r_[approach_floor, floor, approach_wall, wall]
+    states = ["2"] * 12 + ["8"] * n + ["2"] * 12 + ["9"] * n
+    if noise:
+        q = q + rng.normal(size=q.shape) * NOISE
+    frame = pd.DataFrame({"demo": "D1", "t": np.arange(len(q)) / 120, "state": states})
+    for k, c in enumerate(("y", "z", "theta", "delta")):
+        frame[c] = q[:, k]
+    task = small_task(length_scale)
+    return build_problem(task, demonstrations_from_frame(frame, task))
+
+
+TRUTH = np.array([FLOOR, WALL])
+
+
+def test_map_recovers_noise_free_data_exactly():
+    # The prior pulls the mode by ~1e-3 posterior sd (~1e-6 m); with a negligible prior
+    # the mode is the likelihood's maximum, which noise-free data put at the truth.
+    result = fit(small_data(0, noise=False, length_scale=1e4), "map")
+    np.testing.assert_allclose(result.params, TRUTH, atol=1e-9)
+    assert result.mode.success
+    assert result.orientation == ("approach", "approach")
+
+
+@pytest.mark.parametrize("mode", ["joint", "independent"])
+def test_map_is_near_the_truth_with_honest_laplace_sd(mode):
+    problem = small_data(1)
+    result = fit(problem, "map", mode=mode)
+    z = (result.params - TRUTH)[:, :3] / result.sd[:, :3]
+    assert np.all(np.abs(z) < 4), z
+    if mode == "joint":
+        layout = make_layout(problem, mode)
+        # flat: (c, d) of vertex b, then (b, alpha) of edges 10 and 8
+        flat = np.r_[TRUTH[0, 1:3], TRUTH[0, 0], math.pi / 2, TRUTH[1, 0], 0.0]
+        bound = kcr_bound(layout, flat, problem.task.length_scale)
+        # The Laplace sd at the estimate is the KCR bound at the truth, to within 10 %.
+        np.testing.assert_allclose(result.sd[:, :3], bound.sd[:, :3], rtol=0.1)
+
+
+def test_nuts_posterior_is_an_arviz_datatree(tmp_path):
+    problem = small_data(2)
+    result = fit(problem, "nuts", chains=2, draws=300, warmup=300, seed=5)
+    post = result.posterior.posterior
+    assert set(post.data_vars) == set("bcdef")
+    assert post["b"].dims == ("chain", "draw", "constraint")
+    assert list(post["constraint"].values) == ["b-10", "b-8"]
+    summary = result.summary()
+    assert (
+        summary[["mean", "sd", "q05", "q95", "r_hat", "ess_bulk", "ess_tail"]].notna().all().all()
+    )
+    assert (summary.r_hat < 1.05).all() and (summary.ess_bulk > 100).all()
+    # Known: a few divergent transitions remain even on this well-posed problem (2 of 600
+    # with this seed); the posterior issue tracks removing them.
+    assert float(result.posterior.sample_stats["diverging"].mean()) < 0.01
+    z = (result.params - TRUTH)[:, :3] / result.sd[:, :3]
+    assert np.all(np.abs(z) < 4), z
+    # Unit normals in every draw; the posterior agrees with the Laplace approximation.
+    np.testing.assert_allclose(np.hypot(post["e"], post["f"]), 1.0)
+    laplace = fit(problem, "map")
+    np.testing.assert_allclose(result.sd[:, :3], laplace.sd[:, :3], rtol=0.25)
+    # ArviZ functions take it as it is, and it survives netCDF.
+    az.summary(result.posterior)
+    save_results(result, tmp_path / "R")
+    again = az.from_netcdf(tmp_path / "R" / "posterior.nc")
+    np.testing.assert_array_equal(again.posterior["b"].values, post["b"].values)
+    # A seed makes the run repeatable.
+    same = fit(problem, "nuts", chains=2, draws=300, warmup=300, seed=5)
+    np.testing.assert_array_equal(same.posterior.posterior["c"].values, post["c"].values)
