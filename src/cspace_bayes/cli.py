@@ -4,7 +4,7 @@
 
     cspace-bayes simulate spindle --out DIR [--seed N]
     cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--mode joint|independent]
-        [--seed N] [--chains N] [--draws N] [--warmup N]
+        [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
 
 Bad input prints one ``error:`` line naming the file, the row or key, the
 problem and the fix, and exits with status 2; nothing is half-written.
@@ -52,6 +52,12 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--chains", type=_positive_int, default=4)
     fit.add_argument("--draws", type=_positive_int, default=1000)
     fit.add_argument("--warmup", type=_positive_int, default=1000)
+    fit.add_argument(
+        "--max-tree-depth",
+        type=_positive_int,
+        default=10,
+        help="NUTS trajectories stop at 2**depth leapfrog steps (default 10, numpyro's)",
+    )
     return parser
 
 
@@ -94,6 +100,7 @@ def _fit(args) -> int:
         chains=args.chains,
         draws=args.draws,
         warmup=args.warmup,
+        max_tree_depth=args.max_tree_depth,
         progress=args.method == "nuts" and sys.stderr.isatty(),
     )
     save_results(result, args.out)

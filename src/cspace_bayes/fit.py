@@ -51,6 +51,7 @@ def fit(
     chains: int = 4,
     draws: int = 1000,
     warmup: int = 1000,
+    max_tree_depth: int = 10,
     progress: bool = False,
 ) -> FitResult:
     """Estimate every constraint of ``problem``.
@@ -66,7 +67,7 @@ def fit(
         ``joint`` shares features between constraints and uses every state's
         constraints together; ``independent`` fits each constraint on its own
         data set, as the paper does.
-    seed, chains, draws, warmup
+    seed, chains, draws, warmup, max_tree_depth
         Settings of ``nuts``; ``seed`` makes a run repeatable.
     progress : bool
         Show numpyro's progress bar while sampling.
@@ -118,6 +119,7 @@ def fit(
         chains=chains,
         draws=draws,
         warmup=warmup,
+        max_tree_depth=max_tree_depth,
         progress=progress,
     )
     draws_ = np.array(samples.params)

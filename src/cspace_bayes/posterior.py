@@ -264,12 +264,14 @@ def run_nuts(
     chains: int,
     draws: int,
     warmup: int,
+    max_tree_depth: int = 10,
     progress: bool = False,
 ) -> Samples:
     """Sample the posterior with numpyro's NUTS in whitened coordinates, from the mode.
 
     Every chain starts at the mode; the dense mass matrix is adapted from the
-    identity, which the whitening makes a good first guess.
+    identity, which the whitening makes a good first guess. ``max_tree_depth``
+    bounds a trajectory at 2**depth leapfrog steps (numpyro's default, 10).
     """
     white = whitening(layout, mode, length_scale)
     y0, chol, alpha0 = (jnp.asarray(a) for a in white)
@@ -277,7 +279,7 @@ def run_nuts(
     def potential(z):
         return -_log_density_y(layout, y0 + chol @ z, alpha0, length_scale)
 
-    kernel = NUTS(potential_fn=potential, dense_mass=True)
+    kernel = NUTS(potential_fn=potential, dense_mass=True, max_tree_depth=max_tree_depth)
     method = "parallel" if jax.local_device_count() >= chains else "vectorized"
     mcmc = MCMC(
         kernel,

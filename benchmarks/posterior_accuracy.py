@@ -1,0 +1,101 @@
+"""Accuracy of the posterior against the KCR bound and the paper's TLS, on the simulated task.
+
+Run: .venv/bin/python benchmarks/posterior_accuracy.py [--seeds 20] [--method map|nuts]
+    [--mode joint|independent] [--chains 4 --draws 1000 --warmup 1000]
+
+For each noise seed (one set of true paths): fit, compare with truth.csv. Prints per
+constraint: RMSE of the estimate (b, c, d in mm; the normal angle in degrees) beside
+the KCR sd at the truth and TLS's RMSE; the share of 90 % intervals covering the
+truth; the mean wall time per fit (compilation included).
+"""
+
+import argparse
+import math
+import os
+import time
+
+import numpy as np
+import pandas as pd
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--method", choices=["map", "nuts"], default="map")
+    parser.add_argument("--mode", choices=["joint", "independent"], default="joint")
+    parser.add_argument("--chains", type=int, default=4)
+    parser.add_argument("--draws", type=int, default=1000)
+    parser.add_argument("--warmup", type=int, default=1000)
+    args = parser.parse_args()
+    os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={args.chains}")
+
+    from cspace_bayes import build_problem, fit_tls
+    from cspace_bayes.data import demonstrations_from_frame
+    from cspace_bayes.fit import fit
+    from cspace_bayes.kcr import kcr_bound
+    from cspace_bayes.likelihood import make_layout
+    from cspace_bayes.simulate import measure, true_paths
+
+    paths = true_paths()
+    rows, seconds, bound = [], [], None
+    for seed in range(args.seeds):
+        sim = measure(paths, seed)
+        problem = build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
+        truth = sim.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
+        if bound is None:
+            layout = make_layout(problem, args.mode)
+            vertex_cd = np.zeros((len(layout.vertices), 2))
+            edge = np.zeros((len(layout.edges), 2))
+            for k in range(len(truth)):
+                vertex_cd[layout.vertex_of[k]] = truth[k, 1:3]
+                edge[layout.edge_of[k]] = [truth[k, 0], math.atan2(truth[k, 4], truth[k, 3])]
+            bound = kcr_bound(layout, np.r_[vertex_cd.ravel(), edge.ravel()], 1.0)
+        start = time.perf_counter()
+        result = fit(
+            problem,
+            args.method,
+            mode=args.mode,
+            seed=seed,
+            chains=args.chains,
+            draws=args.draws,
+            warmup=args.warmup,
+        )
+        seconds.append(time.perf_counter() - start)
+        tls = fit_tls(problem)
+        summary = result.summary()
+        for k, name in enumerate(problem.constraints):
+            est, tru, base = result.params[k], truth[k], tls.params[k]
+            sub = summary[summary.constraint == name].set_index("parameter")
+            row = {"constraint": name, "seed": seed}
+            for j, p in enumerate("bcd"):
+                row[p] = est[j] - tru[j]
+                row[f"tls_{p}"] = base[j] - tru[j]
+                row[f"cover_{p}"] = sub.loc[p, "q05"] <= tru[j] <= sub.loc[p, "q95"]
+            angle = math.atan2(est[4], est[3]) - math.atan2(tru[4], tru[3])
+            row["angle"] = math.degrees(math.remainder(angle, 2 * math.pi))
+            rows.append(row)
+    errors = pd.DataFrame(rows)
+    by = errors.groupby("constraint", sort=False)
+    print(
+        f"{args.method} ({args.mode}) over {args.seeds} seeds; mean {np.mean(seconds):.1f} s per "
+        "fit (compilation included)"
+    )
+    print()
+    print(
+        "| constraint | RMSE b / KCR / TLS (mm) | RMSE c / KCR / TLS (mm) | "
+        "RMSE d / KCR / TLS (mm) | RMSE angle / KCR (°) | 90 % coverage b, c, d |"
+    )
+    print("|---|---|---|---|---|---|")
+    for k, (name, g) in enumerate(by):
+        cells = []
+        for j, p in enumerate("bcd"):
+            rmse = 1e3 * np.sqrt(np.mean(g[p] ** 2))
+            tls = 1e3 * np.sqrt(np.mean(g[f"tls_{p}"] ** 2))
+            cells.append(f"{rmse:.2f} / {1e3 * bound.sd[k, j]:.2f} / {tls:.0f}")
+        angle = f"{np.sqrt(np.mean(g['angle'] ** 2)):.3f} / {math.degrees(bound.angle_sd[k]):.3f}"
+        cover = ", ".join(f"{100 * g[f'cover_{p}'].mean():.0f}%" for p in "bcd")
+        print(f"| {name} | {' | '.join(cells)} | {angle} | {cover} |")
+
+
+if __name__ == "__main__":
+    main()
