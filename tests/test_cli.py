@@ -19,6 +19,14 @@ def simulated(tmp_path_factory):
     return out
 
 
+def tls_fit(simulated, out):
+    """The arguments of `cspace-bayes fit ... --method tls` on the simulated task."""
+    return [
+        *("fit", str(simulated / "task.toml"), str(simulated / "demonstrations.csv")),
+        *("--out", str(out), "--method", "tls"),
+    ]
+
+
 def test_simulate_writes_task_data_and_truth(simulated):
     assert sorted(p.name for p in simulated.iterdir()) == [
         "demonstrations.csv",
@@ -86,31 +94,11 @@ def test_existing_results_are_replaced_only_when_complete(simulated, tmp_path, m
 
     monkeypatch.setattr(results.FitResult, "flag_table", broken)
     with pytest.raises(RuntimeError):
-        main(
-            [
-                "fit",
-                str(simulated / "task.toml"),
-                str(simulated / "demonstrations.csv"),
-                "--out",
-                str(out),
-                "--method",
-                "tls",
-            ]
-        )
+        main(tls_fit(simulated, out))
     assert (out / "old.txt").read_text() == "previous results"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
     monkeypatch.undo()
-    main(
-        [
-            "fit",
-            str(simulated / "task.toml"),
-            str(simulated / "demonstrations.csv"),
-            "--out",
-            str(out),
-            "--method",
-            "tls",
-        ]
-    )
+    main(tls_fit(simulated, out))
     assert not (out / "old.txt").exists() and (out / "summary.csv").exists()
 
 
