@@ -96,15 +96,9 @@ class FitResult:
         )
 
     def flag_table(self) -> pd.DataFrame:
-        """The diagnostics table; every status ``ok`` with "no check ran" before diagnostics."""
+        """The diagnostics table (:func:`cspace_bayes.diagnostics.check`)."""
         if self.flags is not None:
             return self.flags
-        return pd.DataFrame(
-            {
-                "constraint": list(self.constraints),
-                "status": "ok",
-                "reasons": "no check ran: determination and convergence checks are not applied "
-                f"to method {self.method!r}",
-                "advice": "",
-            }
-        )[list(FLAG_COLUMNS)]
+        from cspace_bayes.diagnostics import check
+
+        return check(self)

@@ -1,0 +1,123 @@
+"""Which constraints are determined well enough, and which fits did not converge.
+
+Two kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
+
+* **convergence** (``nuts`` only), with ArviZ's figures: R-hat above
+  :data:`RHAT_MAX`, bulk or tail ESS below :data:`ESS_MIN`, any divergent
+  transition, E-BFMI below :data:`BFMI_MIN` in any chain; divergences and E-BFMI
+  belong to the whole run, so they count against every constraint;
+* **determination** (``map`` and ``nuts``): the sd of b, c or d above the task's
+  ``tolerance.length``, the sd of the normal direction atan2(f, e) above
+  ``tolerance.angle`` (its sd is √(sd(e)² + sd(f)²) to first order), or a posterior
+  sd of b, c or d above half the prior's (the data barely moved the prior).
+
+A constraint failing a determination check is ``needs_more_demonstration`` (more
+data is the fix; convergence figures are listed in its reasons too), else one
+failing a convergence check is ``not_converged``, else ``ok``. ``reasons`` also
+gives the range of every configuration variable over the constraint's data set.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from cspace_bayes.results import FLAG_COLUMNS, FitResult
+
+__all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "check"]
+
+RHAT_MAX = 1.01
+ESS_MIN = 400
+BFMI_MIN = 0.3
+#: Posterior sd above this share of the prior sd means the data barely moved the prior.
+PRIOR_SHARE = 0.5
+
+
+def _ranges(result: FitResult, m: int) -> str:
+    task = result.problem.task
+    q = result.problem.q[result.problem.data_set(m)]
+    unit = task.angle_unit
+    factor = task.angle_factor
+    parts = [
+        f"y {q[:, 0].min():.3f}…{q[:, 0].max():.3f} m",
+        f"z {q[:, 1].min():.3f}…{q[:, 1].max():.3f} m",
+    ]
+    theta = q[:, 2] / factor
+    parts.append(f"theta {theta.min():.3g}…{theta.max():.3g} {unit}")
+    if result.problem.models[m].uses_head:
+        parts.append(f"delta {1e3 * q[:, 3].min():.1f}…{1e3 * q[:, 3].max():.1f} mm")
+    return "range of data: " + ", ".join(parts)
+
+
+def _run_figures(result: FitResult) -> list[str]:
+    """Divergences and E-BFMI: properties of the whole run."""
+    if result.posterior is None:
+        return []
+    import arviz as az
+
+    out = []
+    divergent = int(result.posterior.sample_stats["diverging"].sum())
+    if divergent:
+        out.append(f"{divergent} divergent transitions")
+    bfmi = np.asarray(az.bfmi(result.posterior)["energy"]).ravel()
+    low = bfmi[bfmi < BFMI_MIN]
+    if low.size:
+        out.append(
+            f"E-BFMI {', '.join(f'{v:.2f}' for v in low)} < {BFMI_MIN} in {low.size} chain(s)"
+        )
+    return out
+
+
+def check(result: FitResult) -> pd.DataFrame:
+    """The flags table of ``result`` (columns ``constraint, status, reasons, advice``)."""
+    task = result.problem.task
+    length_scale = task.length_scale
+    run = _run_figures(result)
+    summary = result.summary()
+    rows = []
+    for m, name in enumerate(result.constraints):
+        undetermined, unconverged = [], list(run)
+        if result.sd is not None:
+            sd = result.sd[m]
+            for j, p in enumerate("bcd"):
+                if sd[j] > task.tolerance_length:
+                    tolerance_mm = 1e3 * task.tolerance_length
+                    undetermined.append(
+                        f"sd({p}) = {1e3 * sd[j]:.3g} mm > tolerance {tolerance_mm:.3g} mm"
+                    )
+            angle_sd = math.hypot(sd[3], sd[4])
+            if angle_sd > task.tolerance_angle:
+                unit = task.angle_unit
+                f = task.angle_factor
+                undetermined.append(
+                    f"sd(normal direction) = {angle_sd / f:.3g} {unit} > tolerance "
+                    f"{task.tolerance_angle / f:.3g} {unit}"
+                )
+            if np.any(sd[:3] > PRIOR_SHARE * length_scale):
+                undetermined.append(
+                    f"the data barely moved the prior (posterior sd above {PRIOR_SHARE:g} × the "
+                    f"prior's {length_scale:g} m)"
+                )
+        if result.posterior is not None:
+            own = summary[summary.constraint == name].set_index("parameter")
+            for p, row in own.iterrows():
+                if row.r_hat > RHAT_MAX:
+                    unconverged.append(f"r_hat({p}) = {row.r_hat:.3f} > {RHAT_MAX}")
+                ess = min(row.ess_bulk, row.ess_tail)
+                if ess < ESS_MIN:
+                    unconverged.append(f"ess({p}) = {ess:.0f} < {ESS_MIN}")
+        if result.sd is None:
+            status, reasons = "ok", ["no check ran: method 'tls' gives no uncertainty"]
+        elif undetermined:
+            status, reasons = "needs_more_demonstration", undetermined + unconverged
+        elif unconverged:
+            status, reasons = "not_converged", unconverged
+        else:
+            status, reasons = "ok", ["every check passed"]
+        reasons.append(_ranges(result, m))
+        rows.append(
+            {"constraint": name, "status": status, "reasons": "; ".join(reasons), "advice": ""}
+        )
+    return pd.DataFrame(rows, columns=list(FLAG_COLUMNS))
