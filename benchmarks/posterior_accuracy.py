@@ -34,6 +34,7 @@ def main():
     from cspace_bayes.fit import fit
     from cspace_bayes.kcr import kcr_bound
     from cspace_bayes.likelihood import make_layout
+    from cspace_bayes.posterior import initial_flat
     from cspace_bayes.simulate import measure, true_paths
 
     paths = true_paths()
@@ -44,12 +45,7 @@ def main():
         truth = sim.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
         if bound is None:
             layout = make_layout(problem, args.mode)
-            vertex_cd = np.zeros((len(layout.vertices), 2))
-            edge = np.zeros((len(layout.edges), 2))
-            for k in range(len(truth)):
-                vertex_cd[layout.vertex_of[k]] = truth[k, 1:3]
-                edge[layout.edge_of[k]] = [truth[k, 0], math.atan2(truth[k, 4], truth[k, 3])]
-            bound = kcr_bound(layout, np.r_[vertex_cd.ravel(), edge.ravel()], 1.0)
+            bound = kcr_bound(layout, initial_flat(layout, truth, 1.0), 1.0)
         start = time.perf_counter()
         result = fit(
             problem,

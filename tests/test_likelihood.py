@@ -11,17 +11,13 @@ from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.kcr import fisher_information, kcr_bound
 from cspace_bayes.likelihood import constraint_params, log_likelihood, make_layout
+from cspace_bayes.posterior import initial_flat
 from cspace_bayes.projection import project
 
 
 def true_flat(layout, truth):
-    vertex_cd = np.zeros((len(layout.vertices), 2))
-    edge = np.zeros((len(layout.edges), 2))
-    for k in range(len(layout.constraints)):
-        b, c, d, e, f = truth[k]
-        vertex_cd[layout.vertex_of[k]] = [c, d]
-        edge[layout.edge_of[k]] = [b, math.atan2(f, e)]
-    return np.r_[vertex_cd.ravel(), edge.ravel()]
+    """The flat parameter vector of the true (b, c, d, e, f) of every constraint."""
+    return initial_flat(layout, truth, length_scale=1.0)
 
 
 @pytest.fixture(scope="module")

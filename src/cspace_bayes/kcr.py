@@ -23,7 +23,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cspace_bayes.likelihood import Layout, constraint_params
+from cspace_bayes.likelihood import (
+    Layout,
+    constraint_params,
+    constraint_sd,
+    state_covariance,
+    state_residual,
+)
 
 __all__ = ["KCRBound", "fisher_information", "kcr_bound"]
 
@@ -52,31 +58,25 @@ def fisher_information(layout: Layout, flat, length_scale: float) -> np.ndarray:
 
             def residual(q, x, phis=phis, group=group):
                 params = constraint_params(layout, x)
-                return jnp.stack(
-                    [phi(q, params[k]) for phi, k in zip(phis, group.constraints, strict=True)]
-                )
+                return state_residual(phis, [params[k] for k in group.constraints])(q)
 
             q = jnp.asarray(group.q)
             h = jax.vmap(jax.jacfwd(residual, argnums=1), (0, None))(q, x)  # (n, k, P)
             g = jax.vmap(jax.jacfwd(residual, argnums=0), (0, None))(q, x)  # (n, k, 4)
-            s = jnp.einsum("nki,i,nli->nkl", g, noise_var, g)
+            s = jnp.moveaxis(state_covariance(g, noise_var), -1, 0)  # (n, k, k)
             total = total + jnp.einsum("nkp,nkq->pq", h, jnp.linalg.solve(s, h))
         return total
 
     info = np.asarray(information(jnp.asarray(flat)))
-    nv = len(layout.vertices)
-    lengths = np.r_[np.ones(2 * nv), np.tile([1.0, 0.0], len(layout.edges))]
-    return info + np.diag(lengths / length_scale**2)
+    prior = np.zeros(layout.size)
+    prior[layout.length_index] = 1.0 / length_scale**2
+    return info + np.diag(prior)
 
 
 def kcr_bound(layout: Layout, flat, length_scale: float) -> KCRBound:
     """The KCR bound at parameters ``flat`` (the truth, for a benchmark; an estimate otherwise)."""
     cov = np.linalg.inv(fisher_information(layout, flat, length_scale))
-    flat = jnp.asarray(flat)
-    jac = np.asarray(jax.jacfwd(lambda x: constraint_params(layout, x))(flat)).reshape(
-        -1, layout.size
-    )
-    sd = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jac, cov, jac), 0.0)).reshape(-1, 5)
+    sd = constraint_sd(layout, flat, cov)
     # The normal angle of each constraint is its edge's alpha.
     nv = len(layout.vertices)
     alpha_index = 2 * nv + 2 * np.asarray(layout.edge_of) + 1

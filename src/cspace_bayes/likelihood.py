@@ -42,6 +42,7 @@ __all__ = [
     "Group",
     "Layout",
     "constraint_params",
+    "constraint_sd",
     "log_likelihood",
     "make_layout",
     "whitened_residuals",
@@ -91,6 +92,12 @@ class Layout(NamedTuple):
     def size(self) -> int:
         """Length of the flat parameter vector."""
         return 2 * len(self.vertices) + 2 * len(self.edges)
+
+    @property
+    def length_index(self) -> np.ndarray:
+        """Positions of the lengths (every c, d and b) in the flat vector; the rest are angles."""
+        nv = 2 * len(self.vertices)
+        return np.r_[np.arange(nv), nv + 2 * np.arange(len(self.edges))]
 
     def split(self, flat):
         """``(vertex_cd (nv, 2), edge_b (ne,), edge_alpha (ne,))`` from the flat vector."""
@@ -181,6 +188,29 @@ def constraint_params(layout: Layout, flat):
     return jnp.column_stack([b, cd[:, 0], cd[:, 1], jnp.cos(alpha), jnp.sin(alpha)])
 
 
+def constraint_sd(layout: Layout, flat, cov) -> np.ndarray:
+    """Sds of every constraint's ``(b, c, d, e, f)`` (m, 5) from a covariance of the flat
+    vector, by the delta method through :func:`constraint_params`."""
+    jac = jax.jacfwd(lambda x: constraint_params(layout, x))(jnp.asarray(flat))
+    jac = np.asarray(jac).reshape(-1, layout.size)
+    var = np.einsum("ij,jk,ik->i", jac, np.asarray(cov), jac)
+    return np.sqrt(np.maximum(var, 0.0)).reshape(-1, 5)
+
+
+def state_residual(phis, params):
+    """``r(q)``: the φ of a state's constraints at one configuration, stacked (k,)."""
+
+    def residual(q):
+        return jnp.stack([phi(q, p) for phi, p in zip(phis, params, strict=True)])
+
+    return residual
+
+
+def state_covariance(g, noise_var):
+    """:math:`G\\Sigma G^\\top` per sample, (k, k, n), from G (n, k, 4)."""
+    return jnp.einsum("nki,i,nli->kln", g, noise_var, g)
+
+
 def _whiten(r, s):
     """:math:`L^{-1} r` with :math:`L L^\\top = s`, sample axis last: r (k, n), s (k, k, n).
 
@@ -205,13 +235,10 @@ def _whiten(r, s):
 
 def _group_whitened(phis, q, params, noise_var):
     """Whitened residuals of one group from φ and JAX's ∂φ/∂q (any model)."""
-
-    def residual(x):
-        return jnp.stack([phi(x, p) for phi, p in zip(phis, params, strict=True)])
-
+    residual = state_residual(phis, params)
     r = jax.vmap(residual)(q)  # (n, k)
     g = jax.vmap(jax.jacfwd(residual))(q)  # (n, k, 4)
-    return _whiten(r.T, jnp.einsum("nki,i,nli->kln", g, noise_var, g))
+    return _whiten(r.T, state_covariance(g, noise_var))
 
 
 def _batch_whitened(batch: Batch, betas_t, noise_var):

@@ -31,6 +31,7 @@ from scipy.optimize import least_squares
 from cspace_bayes.likelihood import (
     Layout,
     constraint_params,
+    constraint_sd,
     log_likelihood,
     whitened_residuals,
 )
@@ -50,9 +51,7 @@ __all__ = [
 
 def log_prior(layout: Layout, flat, length_scale: float):
     """Normal(0, L²) on every c, d and b; the angles' prior is uniform (a constant)."""
-    vertex_cd, edge_b, _ = layout.split(flat)
-    lengths = jnp.concatenate([jnp.ravel(vertex_cd), edge_b])
-    return -0.5 * jnp.sum((lengths / length_scale) ** 2)
+    return -0.5 * jnp.sum((flat[layout.length_index] / length_scale) ** 2)
 
 
 def log_posterior(layout: Layout, flat, length_scale: float):
@@ -101,8 +100,7 @@ class Mode(NamedTuple):
 
 def _residual_vector(layout: Layout, length_scale: float):
     """Whitened data residuals and prior residuals: the log posterior is −½ their squared norm."""
-    nv = len(layout.vertices)
-    length_index = np.r_[np.arange(2 * nv), 2 * nv + 2 * np.arange(len(layout.edges))]
+    length_index = layout.length_index
 
     def residuals(flat):
         data = [jnp.ravel(e) for e in whitened_residuals(layout, flat)]
@@ -192,10 +190,7 @@ def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
     constraint parameters' sds follow by the delta method.
     """
     cov = np.linalg.pinv(mode.hessian, hermitian=True)
-    jac = np.asarray(jax.jacfwd(lambda x: constraint_params(layout, x))(jnp.asarray(mode.flat)))
-    jac = jac.reshape(-1, layout.size)
-    var = np.einsum("ij,jk,ik->i", jac, cov, jac)
-    return cov, np.sqrt(np.maximum(var, 0.0)).reshape(-1, 5)
+    return cov, constraint_sd(layout, mode.flat, cov)
 
 
 class Whitening(NamedTuple):
