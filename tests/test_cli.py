@@ -1,12 +1,15 @@
 """The command line end to end: files of SPEC §3, one clear error, nothing half-written."""
 
+import io
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+import xarray as xr
 
 from cspace_bayes.cli import main
 from cspace_bayes.results import FLAG_COLUMNS, SUMMARY_COLUMNS
@@ -130,7 +133,10 @@ def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
     assert (summary.method == "map").all()
     assert summary[["mean", "sd", "q05", "q95"]].notna().all().all()
     assert summary[["r_hat", "ess_bulk", "ess_tail"]].isna().all().all()
-    assert not (out / "posterior.nc").exists()
+    # map stores draws of its Laplace approximation as the posterior (for denoising).
+    with xr.open_datatree(out / "posterior.nc", engine="h5netcdf") as tree:
+        assert tree["posterior"].attrs["method"] == "map"
+        assert tree["posterior"].sizes == {"chain": 1, "draw": 1000, "constraint": 10}
     truth = pd.read_csv(simulated / "truth.csv").set_index("constraint")
     b10 = summary[summary.constraint == "b-10"].set_index("parameter")
     # The widely visited floor is found to within 4 Laplace sds of the truth.
@@ -156,3 +162,17 @@ def test_fit_nuts_writes_a_posterior(tmp_path):
     summary = pd.read_csv(out / "summary.csv")
     assert summary[["q05", "q95", "r_hat", "ess_bulk", "ess_tail"]].notna().all().all()
     assert (summary.q05 < summary["mean"]).all() and (summary["mean"] < summary.q95).all()
+
+    # The netCDF file alone, read with xarray by a separate script, gives the summary's means.
+    script = Path(__file__).resolve().parents[1] / "examples" / "posterior_means_with_xarray.py"
+    printed = subprocess.run(
+        [sys.executable, str(script), str(out / "posterior.nc")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    means = pd.read_csv(io.StringIO(printed))
+    pd.testing.assert_frame_equal(
+        means[["constraint", "parameter"]], summary[["constraint", "parameter"]]
+    )
+    np.testing.assert_allclose(means["mean"], summary["mean"], rtol=1e-12, atol=1e-15)

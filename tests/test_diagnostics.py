@@ -10,8 +10,9 @@ from cspace_bayes.fit import fit
 from tests.test_posterior import small_data
 
 
-def with_tolerance(problem, length):
-    task = dataclasses.replace(problem.task, tolerance_length=length)
+def with_tolerance(problem, length, angle=None):
+    angle = problem.task.tolerance_angle if angle is None else angle
+    task = dataclasses.replace(problem.task, tolerance_length=length, tolerance_angle=angle)
     return build_problem(task, problem.demos)
 
 
@@ -33,7 +34,9 @@ def test_tolerance_tighter_than_the_sd_asks_for_more_demonstration():
 
 @pytest.mark.filterwarnings("ignore::UserWarning")  # ArviZ warns on so few draws
 def test_too_few_draws_is_not_converged_with_its_figures():
-    result = fit(with_tolerance(small_data(4), 0.02), "nuts", chains=2, draws=30, warmup=30)
+    # Tolerances far above the sds, so that only the convergence checks can fail.
+    problem = with_tolerance(small_data(4), 0.2, angle=0.5)
+    result = fit(problem, "nuts", chains=2, draws=30, warmup=30)
     flags = check(result)
     assert (flags.status == "not_converged").all()
     assert flags.reasons.str.contains(r"ess\([bcdef]\) = \d+ < 400").all()

@@ -1,5 +1,6 @@
 """The first-order likelihood against the exact distance to the C-surfaces, and the KCR bound."""
 
+import dataclasses
 import math
 
 import jax
@@ -105,7 +106,9 @@ def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
     assert kj.sd[names.index("c-15"), :3].max() > 0.004
     assert kj.sd[names.index("c-13"), :3].max() > 0.004
     # Twice the data: information doubles, so the bound falls by √2 (up to the weak prior).
-    doubled = joint._replace(groups=tuple(g._replace(q=np.r_[g.q, g.q]) for g in joint.groups))
+    doubled = joint.replace(
+        groups=tuple(dataclasses.replace(g, q=np.r_[g.q, g.q]) for g in joint.groups)
+    )
     info1 = fisher_information(joint, true_flat(joint, truth), 1e6)
     info2 = fisher_information(doubled, true_flat(joint, truth), 1e6)
     np.testing.assert_allclose(info2, 2 * info1, rtol=1e-9, atol=1e-6)

@@ -5,6 +5,9 @@
     cspace-bayes simulate spindle --out DIR [--seed N]
     cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--mode joint|independent]
         [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
+        [--chain-method vectorized|parallel]
+    cspace-bayes denoise TASK DATA --posterior RESULTS --out FILE [--draws N]
+        [--max-distance X]
 
 Bad input prints one ``error:`` line naming the file, the row or key, the
 problem and the fix, and exits with status 2; nothing is half-written.
@@ -58,7 +61,77 @@ def _parser() -> argparse.ArgumentParser:
         default=10,
         help="NUTS trajectories stop at 2**depth leapfrog steps (default 10, numpyro's)",
     )
+    fit.add_argument(
+        "--chain-method",
+        choices=["vectorized", "parallel"],
+        default="vectorized",
+        help="run NUTS chains in lockstep on one device (default) or one per CPU device "
+        "(faster, but its memory grows with every step; see docs/model.md)",
+    )
+    den = sub.add_parser(
+        "denoise", help="project demonstrations onto the fitted C-surfaces, with uncertainty"
+    )
+    den.add_argument("task", type=Path, help="the task file (TOML)")
+    den.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
+    den.add_argument(
+        "--posterior", required=True, type=Path, help="results folder of a map or nuts fit"
+    )
+    den.add_argument("--out", required=True, type=Path, help="file to write (.csv or .parquet)")
+    den.add_argument(
+        "--draws", type=_positive_int, default=100, help="posterior draws to project with"
+    )
+    den.add_argument(
+        "--max-distance",
+        type=float,
+        default=5.0,
+        help="mark samples moved further than this many noise sds as 'far' (default 5)",
+    )
     return parser
+
+
+def _denoise(args) -> int:
+    from cspace_bayes.data import load_demonstrations
+    from cspace_bayes.denoise import denoise
+    from cspace_bayes.errors import InputError
+    from cspace_bayes.store import load_results, write_file_atomically
+    from cspace_bayes.task import load_task
+
+    suffix = args.out.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise InputError(
+            f"{args.out}: unknown output type {suffix!r}; name a .csv or .parquet file"
+        )
+    task = load_task(args.task)
+    demos = load_demonstrations(args.data, task)
+    results = load_results(args.posterior)
+    if results.posterior is None:
+        raise InputError(
+            f"{args.posterior}: has no posterior.nc (a tls fit has no posterior); fit with "
+            "--method map or nuts"
+        )
+    try:
+        table, result = denoise(
+            task, demos, results.posterior, n_draws=args.draws, max_distance=args.max_distance
+        )
+    except InputError as err:
+        raise InputError(f"{args.data}: {err}") from None
+
+    def write(path):
+        if suffix == ".csv":
+            table.to_csv(path, index=False, float_format="%.9g")
+        else:
+            table.to_parquet(path, index=False)
+
+    write_file_atomically(args.out, write)
+    counts = result.counts()
+    print(
+        f"denoised {len(table)} samples with {result.draws.shape[0]} posterior draws: "
+        f"{counts['projected']} projected, {counts['free']} in free space passed through, "
+        f"{counts['far']} moved more than {args.max_distance:g} noise sds (marked 'far': check "
+        f"their state labels or the surfaces' flags), {counts['failed']} failed (kept as measured)"
+    )
+    print(f"wrote {args.out}")
+    return 0
 
 
 def _simulate(args) -> int:
@@ -101,6 +174,7 @@ def _fit(args) -> int:
         draws=args.draws,
         warmup=args.warmup,
         max_tree_depth=args.max_tree_depth,
+        chain_method=args.chain_method,
         progress=args.method == "nuts" and sys.stderr.isatty(),
     )
     save_results(result, args.out)
@@ -126,7 +200,7 @@ def _pandas_print_options():
 def main(argv=None) -> int:
     """Run the command line; returns the exit status."""
     args = _parser().parse_args(argv)
-    if args.command == "fit" and args.method == "nuts":
+    if args.command == "fit" and args.method == "nuts" and args.chain_method == "parallel":
         # numpyro runs chains in parallel only if told before JAX starts.
         os.environ.setdefault(
             "XLA_FLAGS",
@@ -135,7 +209,8 @@ def main(argv=None) -> int:
     from cspace_bayes.errors import InputError
 
     try:
-        return {"simulate": _simulate, "fit": _fit}[args.command](args)
+        commands = {"simulate": _simulate, "fit": _fit, "denoise": _denoise}
+        return commands[args.command](args)
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -53,7 +53,7 @@ def _ranges(result: FitResult, m: int) -> str:
 
 def _run_figures(result: FitResult) -> list[str]:
     """Divergences and E-BFMI: properties of the whole run."""
-    if result.posterior is None:
+    if result.method != "nuts":
         return []
     import arviz as az
 
@@ -100,7 +100,7 @@ def check(result: FitResult) -> pd.DataFrame:
                     f"the data barely moved the prior (posterior sd above {PRIOR_SHARE:g} × the "
                     f"prior's {length_scale:g} m)"
                 )
-        if result.posterior is not None:
+        if result.method == "nuts":
             own = summary[summary.constraint == name].set_index("parameter")
             for p, row in own.iterrows():
                 if row.r_hat > RHAT_MAX:

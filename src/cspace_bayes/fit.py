@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from statistics import NormalDist
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -52,6 +54,7 @@ def fit(
     draws: int = 1000,
     warmup: int = 1000,
     max_tree_depth: int = 10,
+    chain_method: str = "vectorized",
     progress: bool = False,
 ) -> FitResult:
     """Estimate every constraint of ``problem``.
@@ -67,8 +70,9 @@ def fit(
         ``joint`` shares features between constraints and uses every state's
         constraints together; ``independent`` fits each constraint on its own
         data set, as the paper does.
-    seed, chains, draws, warmup, max_tree_depth
-        Settings of ``nuts``; ``seed`` makes a run repeatable.
+    seed, chains, draws, warmup, max_tree_depth, chain_method
+        Settings of ``nuts`` (see :func:`cspace_bayes.posterior.run_nuts`); ``seed``
+        makes a run repeatable.
     progress : bool
         Show numpyro's progress bar while sampling.
 
@@ -90,7 +94,7 @@ def fit(
     flips, rules = orient_all(problem, params)
     params[flips] = flip(params[flips])
     if method == "map":
-        _, sd = laplace_cov(layout, found)
+        cov, sd = laplace_cov(layout, found)
         # The Laplace approximation's 90 % interval: mean ± 1.645 sd.
         half = (NormalDist().inv_cdf(0.95) * sd).reshape(-1)
         stats = pd.DataFrame(
@@ -102,6 +106,8 @@ def fit(
                 "ess_tail": np.nan,
             }
         )
+        draws_ = laplace_draws(layout, found.flat, cov, seed=seed)
+        draws_[:, :, flips] = flip(draws_[:, :, flips])
         return FitResult(
             method="map",
             problem=problem,
@@ -109,6 +115,7 @@ def fit(
             sd=sd,
             orientation=rules,
             stats=stats,
+            posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
             mode=found,
         )
     samples = run_nuts(
@@ -120,11 +127,12 @@ def fit(
         draws=draws,
         warmup=warmup,
         max_tree_depth=max_tree_depth,
+        chain_method=chain_method,
         progress=progress,
     )
     draws_ = np.array(samples.params)
     draws_[:, :, flips] = flip(draws_[:, :, flips])
-    posterior = _datatree(problem, draws_, samples.stats, mode=mode, seed=seed)
+    posterior = _datatree(problem, draws_, samples.stats, method="nuts", mode=mode, seed=seed)
     stats = _posterior_stats(posterior, problem.constraints)
     return FitResult(
         method="nuts",
@@ -138,16 +146,35 @@ def fit(
     )
 
 
-def _datatree(problem: Problem, draws: np.ndarray, stats: dict, *, mode: str, seed: int):
-    """The ArviZ DataTree of SPEC §3: posterior ``b c d e f``, dims (chain, draw, constraint)."""
+#: Draws of the Laplace approximation that ``map`` stores as its posterior.
+LAPLACE_DRAWS = 1000
+
+
+def laplace_draws(layout, flat, cov, *, seed: int, n: int = LAPLACE_DRAWS) -> np.ndarray:
+    """Draws (1, n, m, 5) of every constraint's parameters from N(mode, Laplace covariance)."""
+    rng = np.random.default_rng(seed)
+    flats = rng.multivariate_normal(flat, cov, size=n, method="eigh")
+    params = jax.vmap(lambda x: constraint_params(layout, x))(jnp.asarray(flats))
+    return np.array(params)[None]
+
+
+def _datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: int):
+    """The ArviZ DataTree of SPEC §3: posterior ``b c d e f``, dims (chain, draw, constraint).
+
+    For ``map`` the "posterior" holds draws of the Laplace approximation (one
+    chain, no sampler statistics), so that every fit with an uncertainty leaves
+    draws for :mod:`cspace_bayes.denoise`.
+    """
     import arviz as az
 
     names = list(problem.constraints)
     specs = [problem.task.constraints[n] for n in names]
+    groups = {"posterior": {p: draws[..., k] for k, p in enumerate(PARAMETER_NAMES)}}
+    if stats is not None:
+        groups["sample_stats"] = stats
     return az.from_dict(
         {
-            "posterior": {p: draws[..., k] for k, p in enumerate(PARAMETER_NAMES)},
-            "sample_stats": stats,
+            **groups,
             "constant_data": {
                 "model": np.array([c.model.name for c in specs]),
                 "vertex": np.array([c.vertex.name for c in specs]),
@@ -162,7 +189,13 @@ def _datatree(problem: Problem, draws: np.ndarray, stats: dict, *, mode: str, se
         },
         coords={"constraint": names},
         attrs={
-            "posterior": {"method": "nuts", "mode": mode, "seed": seed, "task": problem.task.name}
+            "posterior": {
+                "method": method,
+                "approximation": "laplace" if method == "map" else "none",
+                "mode": mode,
+                "seed": seed,
+                "task": problem.task.name,
+            }
         },
     )
 

@@ -48,29 +48,30 @@ class KCRBound(NamedTuple):
 
 def fisher_information(layout: Layout, flat, length_scale: float) -> np.ndarray:
     """Fisher information of the flat parameter vector, with the weak prior's precision."""
-    noise_var = jnp.asarray(layout.noise_var)
-
-    @jax.jit
-    def information(x):
-        total = jnp.zeros((layout.size, layout.size))
-        for group in layout.groups:
-            phis = tuple(layout.models[k].phi for k in group.constraints)
-
-            def residual(q, x, phis=phis, group=group):
-                params = constraint_params(layout, x)
-                return state_residual(phis, [params[k] for k in group.constraints])(q)
-
-            q = jnp.asarray(group.q)
-            h = jax.vmap(jax.jacfwd(residual, argnums=1), (0, None))(q, x)  # (n, k, P)
-            g = jax.vmap(jax.jacfwd(residual, argnums=0), (0, None))(q, x)  # (n, k, 4)
-            s = jnp.moveaxis(state_covariance(g, noise_var), -1, 0)  # (n, k, k)
-            total = total + jnp.einsum("nkp,nkq->pq", h, jnp.linalg.solve(s, h))
-        return total
-
-    info = np.asarray(information(jnp.asarray(flat)))
+    info = np.asarray(_information(jnp.asarray(flat), layout))
     prior = np.zeros(layout.size)
     prior[layout.length_index] = 1.0 / length_scale**2
     return info + np.diag(prior)
+
+
+@jax.jit
+def _information(x, layout: Layout):
+    """Σ_i H_iᵀ (G_i Σ G_iᵀ)⁻¹ H_i, the layout an argument (not a captured constant)."""
+    noise_var = jnp.asarray(layout.noise_var)
+    total = jnp.zeros((layout.size, layout.size))
+    for group in layout.groups:
+        phis = tuple(layout.models[k].phi for k in group.constraints)
+
+        def residual(q, x, phis=phis, group=group):
+            params = constraint_params(layout, x)
+            return state_residual(phis, [params[k] for k in group.constraints])(q)
+
+        q = jnp.asarray(group.q)
+        h = jax.vmap(jax.jacfwd(residual, argnums=1), (0, None))(q, x)  # (n, k, P)
+        g = jax.vmap(jax.jacfwd(residual, argnums=0), (0, None))(q, x)  # (n, k, 4)
+        s = jnp.moveaxis(state_covariance(g, noise_var), -1, 0)  # (n, k, k)
+        total = total + jnp.einsum("nkp,nkq->pq", h, jnp.linalg.solve(s, h))
+    return total
 
 
 def kcr_bound(layout: Layout, flat, length_scale: float) -> KCRBound:

@@ -28,7 +28,7 @@ its own and sees only its own φ, as the paper fits them.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -49,44 +49,75 @@ __all__ = [
 ]
 
 
-class Group(NamedTuple):
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Group:
     """Samples that share one set of constraints: ``q`` (n, 4) and constraint indices."""
 
     q: np.ndarray
-    constraints: tuple[int, ...]
-    label: str
+    constraints: tuple[int, ...] = dataclasses.field(metadata={"static": True})
+    label: str = dataclasses.field(metadata={"static": True})
 
 
-class Batch(NamedTuple):
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Batch:
     r"""Every sample whose state holds ``k`` constraints, for the fast path.
 
-    Arrays keep the sample axis last, so that the arithmetic vectorises.
-    ``constraint[j]`` (n,) is each sample's j-th constraint, ``xi[j]`` (5, n) its
-    model's :math:`\xi(q_i)` and ``jac[j]`` (5, 4, n) its :math:`\partial\xi/\partial q`
-    (JAX), so that :math:`r_j = \xi_j^\top\beta_j` and :math:`G_j = \beta_j^\top J_j`
-    exactly.
+    Arrays keep the sample axis last, so that the arithmetic vectorises, and
+    samples of the same constraints sit side by side: ``runs`` lists, in order,
+    each run's constraint indices (k,) and its length. ``xi[j]`` (5, n) is each
+    sample's j-th constraint's :math:`\xi(q_i)` and ``jac[j]`` (5, 4, n) its
+    :math:`\partial\xi/\partial q` (JAX), so that :math:`r_j = \xi_j^\top\beta_j` and
+    :math:`G_j = \beta_j^\top J_j` exactly. Each sample's β comes from broadcasting
+    over its run (static), never from a gather by a traced index: with a traced
+    index, XLA on the CPU ran NUTS several times slower and leaked memory with
+    chains on several devices.
     """
 
-    constraint: np.ndarray  # (k, n)
+    runs: tuple[tuple[tuple[int, ...], int], ...] = dataclasses.field(metadata={"static": True})
     xi: np.ndarray  # (k, 5, n)
     jac: np.ndarray  # (k, 5, 4, n)
 
+    def slot_betas(self, betas_t, j: int):
+        """β of every sample's j-th constraint, (5, n), from ``betas_t`` (5, m)."""
+        return jnp.concatenate(
+            [jnp.broadcast_to(betas_t[:, key[j], None], (5, count)) for key, count in self.runs],
+            axis=1,
+        )
 
-class Layout(NamedTuple):
+
+def _static(**kwargs):
+    return dataclasses.field(metadata={"static": True}, **kwargs)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Layout:
     """How the flat parameter vector maps to features and constraints.
 
     The flat vector is ``[c, d of each vertex..., b, alpha of each edge...]``.
+
+    A layout is a JAX pytree: its arrays (the samples, the precomputed moments,
+    the noise) are leaves and the rest is static. Pass it to jitted functions
+    as an *argument*: captured in a closure its arrays become compile-time
+    constants, which on the CPU made every NUTS step about ten times slower and,
+    with chains on several devices, leaked a copy of them per step.
     """
 
-    constraints: tuple[str, ...]
-    models: tuple
-    vertices: tuple[Feature, ...]
-    edges: tuple[Feature, ...]
-    vertex_of: np.ndarray  # (m,) index into vertices
-    edge_of: np.ndarray  # (m,) index into edges
-    groups: tuple[Group, ...]
-    noise_var: np.ndarray  # (4,)
+    constraints: tuple[str, ...] = _static()
+    models: tuple = _static()
+    vertices: tuple[Feature, ...] = _static()
+    edges: tuple[Feature, ...] = _static()
+    vertex_of: tuple[int, ...] = _static()  # (m,) index into vertices
+    edge_of: tuple[int, ...] = _static()  # (m,) index into edges
+    groups: tuple[Group, ...] = ()
+    noise_var: np.ndarray = None  # (4,)
     batches: tuple[Batch, ...] | None = None  # the fast path, when every model is linear
+
+    def replace(self, **changes) -> Layout:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
 
     @property
     def size(self) -> int:
@@ -150,8 +181,8 @@ def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Lay
         models=problem.models,
         vertices=vertices,
         edges=edges,
-        vertex_of=vertex_of,
-        edge_of=edge_of,
+        vertex_of=tuple(int(v) for v in vertex_of),
+        edge_of=tuple(int(e) for e in edge_of),
         groups=groups,
         noise_var=noise_var,
         batches=batches,
@@ -162,10 +193,15 @@ def _batches(groups, models) -> tuple[Batch, ...]:
     """Precompute the linear-form moments, samples of equal ``k`` side by side."""
     out = []
     for k in sorted({len(g.constraints) for g in groups}):
-        members = [g for g in groups if len(g.constraints) == k]
-        constraint = np.concatenate(
-            [np.repeat(np.array(g.constraints)[:, None], len(g.q), axis=1) for g in members], axis=1
+        members = sorted(
+            (g for g in groups if len(g.constraints) == k), key=lambda g: g.constraints
         )
+        runs = []
+        for g in members:
+            if runs and runs[-1][0] == g.constraints:
+                runs[-1][1] += len(g.q)
+            else:
+                runs.append([g.constraints, len(g.q)])
         xi, jac = [[] for _ in range(k)], [[] for _ in range(k)]
         for g in members:
             q = jnp.asarray(g.q)
@@ -175,16 +211,22 @@ def _batches(groups, models) -> tuple[Batch, ...]:
                 jac[j].append(np.asarray(jax.vmap(jax.jacfwd(form.xi))(q)))  # (n, 5, 4)
         xi = np.stack([np.concatenate(x).T for x in xi])
         jac = np.stack([np.moveaxis(np.concatenate(x), 0, -1) for x in jac])
-        out.append(Batch(constraint, np.ascontiguousarray(xi), np.ascontiguousarray(jac)))
+        out.append(
+            Batch(
+                runs=tuple((tuple(c), n) for c, n in runs),
+                xi=np.ascontiguousarray(xi),
+                jac=np.ascontiguousarray(jac),
+            )
+        )
     return tuple(out)
 
 
 def constraint_params(layout: Layout, flat):
     """Every constraint's ``(b, c, d, e, f)`` (m, 5) from the flat parameter vector."""
     vertex_cd, edge_b, edge_alpha = layout.split(flat)
-    cd = vertex_cd[layout.vertex_of]
-    b = edge_b[layout.edge_of]
-    alpha = edge_alpha[layout.edge_of]
+    cd = vertex_cd[np.asarray(layout.vertex_of)]
+    b = edge_b[np.asarray(layout.edge_of)]
+    alpha = edge_alpha[np.asarray(layout.edge_of)]
     return jnp.column_stack([b, cd[:, 0], cd[:, 1], jnp.cos(alpha), jnp.sin(alpha)])
 
 
@@ -243,9 +285,10 @@ def _group_whitened(phis, q, params, noise_var):
 
 def _batch_whitened(batch: Batch, betas_t, noise_var):
     """The same from the precomputed moments; ``betas_t`` (5, m) per constraint."""
-    b = betas_t[:, batch.constraint]  # (5, k, n): each sample's beta of each slot
-    r = jnp.stack([jnp.sum(batch.xi[j] * b[:, j], axis=0) for j in range(len(batch.xi))])
-    g = jnp.stack([jnp.sum(batch.jac[j] * b[:, None, j], axis=0) for j in range(len(batch.xi))])
+    k = batch.xi.shape[0]
+    b = [batch.slot_betas(betas_t, j) for j in range(k)]  # (5, n) per slot
+    r = jnp.stack([jnp.sum(batch.xi[j] * b[j], axis=0) for j in range(k)])
+    g = jnp.stack([jnp.sum(batch.jac[j] * b[j][:, None], axis=0) for j in range(k)])
     s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
     return _whiten(r, s)
 

@@ -25,6 +25,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro
+import numpyro.distributions as dist
+from numpyro.distributions import constraints
 from numpyro.infer import MCMC, NUTS
 from scipy.optimize import least_squares
 
@@ -45,6 +48,7 @@ __all__ = [
     "laplace_cov",
     "log_posterior",
     "run_nuts",
+    "whitened_model",
     "whitening",
 ]
 
@@ -98,15 +102,23 @@ class Mode(NamedTuple):
     evaluations: int
 
 
-def _residual_vector(layout: Layout, length_scale: float):
+def _residuals(flat, layout: Layout, length_scale: float):
     """Whitened data residuals and prior residuals: the log posterior is −½ their squared norm."""
-    length_index = layout.length_index
+    data = [jnp.ravel(e) for e in whitened_residuals(layout, flat)]
+    return jnp.concatenate([*data, flat[layout.length_index] / length_scale])
 
-    def residuals(flat):
-        data = [jnp.ravel(e) for e in whitened_residuals(layout, flat)]
-        return jnp.concatenate([*data, flat[length_index] / length_scale])
 
-    return residuals
+def _objective(flat, layout: Layout, length_scale: float):
+    return -log_posterior(layout, flat, length_scale)
+
+
+# The layout is an argument of every compiled function, never a captured constant
+# (see :class:`~cspace_bayes.likelihood.Layout`); the length scale is static.
+_residuals_jit = jax.jit(_residuals, static_argnums=2)
+_residuals_jac = jax.jit(jax.jacfwd(_residuals), static_argnums=2)
+_objective_value = jax.jit(_objective, static_argnums=2)
+_objective_grad = jax.jit(jax.grad(_objective), static_argnums=2)
+_objective_hess = jax.jit(jax.hessian(_objective), static_argnums=2)
 
 
 #: Newton steps after least squares, and the Newton decrement gᵀH⁻¹g/2 (in units
@@ -126,13 +138,10 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     damped Newton steps with JAX's exact Hessian, which converge quadratically
     along the soft, curved directions where least squares crawls.
     """
-    residuals = _residual_vector(layout, length_scale)
-    fun = jax.jit(residuals)
-    jac = jax.jit(jax.jacfwd(residuals))
     result = least_squares(
-        lambda x: np.asarray(fun(jnp.asarray(x))),
+        lambda x: np.asarray(_residuals_jit(jnp.asarray(x), layout, length_scale)),
         np.asarray(start, dtype=np.float64),
-        jac=lambda x: np.asarray(jac(jnp.asarray(x))),
+        jac=lambda x: np.asarray(_residuals_jac(jnp.asarray(x), layout, length_scale)),
         method="trf",
         x_scale="jac",
         xtol=1e-10,
@@ -140,12 +149,15 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
         max_nfev=100,
     )
 
-    def objective(x):
-        return -log_posterior(layout, x, length_scale)
+    def value(x):
+        return _objective_value(x, layout, length_scale)
 
-    value = jax.jit(objective)
-    grad = jax.jit(jax.grad(objective))
-    hess = jax.jit(jax.hessian(objective))
+    def grad(x):
+        return _objective_grad(x, layout, length_scale)
+
+    def hess(x):
+        return _objective_hess(x, layout, length_scale)
+
     x = jnp.asarray(result.x)
     f, decrement, steps = float(value(x)), np.inf, 0
     while steps < NEWTON_STEPS:
@@ -223,6 +235,25 @@ def _log_density_y(layout: Layout, y, alpha0, length_scale):
     return log_posterior(layout, _flat_from_y(layout, y, alpha0), length_scale) + jacobian
 
 
+_density_hess = jax.jit(
+    jax.hessian(lambda y, layout, alpha0, scale: -_log_density_y(layout, y, alpha0, scale)),
+    static_argnums=3,
+)
+
+
+def whitened_model(layout: Layout, white: Whitening, length_scale: float):
+    r"""The posterior as a numpyro model in whitened coordinates ``z`` (see :class:`Whitening`).
+
+    ``z`` has an improper flat base measure and the whole log density enters as
+    one ``numpyro.factor``; the data travel in ``layout``, a model argument.
+    """
+    z = numpyro.sample(
+        "z", dist.ImproperUniform(constraints.real_vector, (), event_shape=(layout.size,))
+    )
+    y = white.y0 + white.chol @ z
+    numpyro.factor("log_density", _log_density_y(layout, y, white.alpha0, length_scale))
+
+
 def whitening(layout: Layout, mode: Mode, length_scale: float) -> Whitening:
     """The whitening of the posterior at its mode (see :class:`Whitening`)."""
     nv = len(layout.vertices)
@@ -230,11 +261,8 @@ def whitening(layout: Layout, mode: Mode, length_scale: float) -> Whitening:
     alpha0 = np.asarray(alpha0)
     y0 = np.asarray(mode.flat).copy()
     y0[2 * nv + 1 :: 2] = 0.0
-    hessian = np.asarray(
-        jax.jit(jax.hessian(lambda y: -_log_density_y(layout, y, alpha0, length_scale)))(
-            jnp.asarray(y0)
-        )
-    )
+    hessian = _density_hess(jnp.asarray(y0), layout, jnp.asarray(alpha0), length_scale)
+    hessian = np.asarray(hessian)
     values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
     # A mode not fully converged can leave a direction of negative curvature; the
     # prior bounds every length, so its precision 1/L² is the floor used there.
@@ -250,6 +278,17 @@ class Samples(NamedTuple):
     stats: dict  # name -> (chain, draw)
 
 
+@jax.jit
+def _draw_params(z, layout: Layout, white: Whitening):
+    """Every constraint's (b, c, d, e, f) (chain, draw, m, 5) from whitened draws z."""
+
+    def one(z):
+        flat = _flat_from_y(layout, white.y0 + white.chol @ z, white.alpha0)
+        return constraint_params(layout, flat)
+
+    return jax.vmap(jax.vmap(one))(z)
+
+
 def run_nuts(
     layout: Layout,
     mode: Mode,
@@ -260,6 +299,7 @@ def run_nuts(
     draws: int,
     warmup: int,
     max_tree_depth: int = 10,
+    chain_method: str = "vectorized",
     progress: bool = False,
 ) -> Samples:
     """Sample the posterior with numpyro's NUTS in whitened coordinates, from the mode.
@@ -267,15 +307,22 @@ def run_nuts(
     Every chain starts at the mode; the dense mass matrix is adapted from the
     identity, which the whitening makes a good first guess. ``max_tree_depth``
     bounds a trajectory at 2**depth leapfrog steps (numpyro's default, 10).
+
+    ``chain_method`` is numpyro's: ``"vectorized"`` (the default) runs the chains
+    in lockstep on one device; ``"parallel"`` runs one chain per host device,
+    which needs ``jax.local_device_count() >= chains`` (set the XLA host device
+    count before JAX starts; otherwise this falls back to ``"vectorized"``).
+    Measured here (jax 0.12.1, numpyro 0.22, CPU): with chains on several host
+    devices the process's memory grew by about 250 kB per leapfrog step and
+    chain, so the default run of the simulated spindle (4 × 2000 iterations)
+    was killed at 24 GB; vectorized chains stay near 1 GB.
     """
     white = whitening(layout, mode, length_scale)
-    y0, chol, alpha0 = (jnp.asarray(a) for a in white)
-
-    def potential(z):
-        return -_log_density_y(layout, y0 + chol @ z, alpha0, length_scale)
-
-    kernel = NUTS(potential_fn=potential, dense_mass=True, max_tree_depth=max_tree_depth)
-    method = "parallel" if jax.local_device_count() >= chains else "vectorized"
+    white = Whitening(*(jnp.asarray(a) for a in white))
+    kernel = NUTS(whitened_model, dense_mass=True, max_tree_depth=max_tree_depth)
+    method = chain_method
+    if method == "parallel" and jax.local_device_count() < chains:
+        method = "vectorized"
     mcmc = MCMC(
         kernel,
         num_warmup=warmup,
@@ -284,19 +331,19 @@ def run_nuts(
         chain_method=method,
         progress_bar=progress,
     )
-    init = jnp.zeros((chains, layout.size)) if chains > 1 else jnp.zeros(layout.size)
+    shape = (chains, layout.size) if chains > 1 else (layout.size,)
     with warnings.catch_warnings():
         # numpyro warns when chains outnumber devices; "vectorized" is then chosen on purpose.
         warnings.filterwarnings("ignore", message="There are not enough devices")
         mcmc.run(
             jax.random.PRNGKey(seed),
-            init_params=init,
+            layout,
+            white,
+            length_scale,
+            init_params={"z": jnp.zeros(shape)},
             extra_fields=("diverging", "energy", "num_steps", "accept_prob"),
         )
-    z = mcmc.get_samples(group_by_chain=True)  # (chain, draw, P)
-    y = y0 + jnp.einsum("pq,cdq->cdp", chol, z)
-    flat = jax.vmap(jax.vmap(lambda v: _flat_from_y(layout, v, alpha0)))(y)
-    params = jax.vmap(jax.vmap(lambda x: constraint_params(layout, x)))(flat)
+    params = _draw_params(mcmc.get_samples(group_by_chain=True)["z"], layout, white)
     extra = mcmc.get_extra_fields(group_by_chain=True)
     stats = {
         "diverging": np.asarray(extra["diverging"]),

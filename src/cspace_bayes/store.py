@@ -1,19 +1,34 @@
-"""Results folders (SPEC §3): written whole or not at all.
+"""Results folders (SPEC §3): written whole or not at all, and read back.
 
 :func:`save_results` writes into a temporary folder beside ``out`` and renames
 it into place only once every file is complete; an existing ``out`` is replaced
-only then.
+only then. :func:`load_results` reads a folder back for another program.
+
+A folder holds ``summary.csv``, ``flags.csv``, ``task.toml`` (the task as
+fitted) and, for ``map`` and ``nuts``, ``posterior.nc``.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
+import pandas as pd
+
+from cspace_bayes.errors import InputError
 from cspace_bayes.results import FitResult
+from cspace_bayes.task import Task, load_task, task_to_toml
 
-__all__ = ["save_results", "write_folder_atomically"]
+__all__ = [
+    "Results",
+    "load_results",
+    "save_results",
+    "write_file_atomically",
+    "write_folder_atomically",
+]
 
 
 def write_folder_atomically(out, write) -> Path:
@@ -40,13 +55,76 @@ def write_folder_atomically(out, write) -> Path:
     return out
 
 
+def write_file_atomically(out, write) -> Path:
+    """Call ``write(tmp_path)`` for a file beside ``out``, then rename it to ``out``."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    handle, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
+    os.close(handle)
+    tmp = Path(name)
+    try:
+        write(tmp)
+        tmp.replace(out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
+
+
 def save_results(result: FitResult, out) -> Path:
     """Write ``summary.csv``, ``flags.csv`` and, for a posterior, ``posterior.nc`` to ``out``."""
 
     def write(folder: Path):
         result.summary().to_csv(folder / "summary.csv", index=False)
         result.flag_table().to_csv(folder / "flags.csv", index=False)
+        (folder / "task.toml").write_text(task_to_toml(result.problem.task), encoding="utf-8")
         if result.posterior is not None:
             result.posterior.to_netcdf(folder / "posterior.nc", engine="h5netcdf")
 
     return write_folder_atomically(out, write)
+
+
+class Results(NamedTuple):
+    """A results folder read back: the task, the posterior (or ``None``), and the tables."""
+
+    task: Task
+    posterior: object | None  # xarray.DataTree
+    summary: pd.DataFrame
+    flags: pd.DataFrame
+
+
+def load_results(folder) -> Results:
+    """Read a results folder written by ``cspace-bayes fit`` (or :func:`save_results`).
+
+    Returns
+    -------
+    Results
+        ``posterior`` is the DataTree of ``posterior.nc`` loaded into memory
+        (``None`` for ``tls``, which has no posterior).
+
+    Raises
+    ------
+    InputError
+        When the folder or one of its files is missing.
+    """
+    import xarray as xr
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such results folder; give the --out folder of a fit")
+    for name in ("summary.csv", "flags.csv", "task.toml"):
+        if not (folder / name).exists():
+            raise InputError(
+                f"{folder}: {name} is missing, so this is not a complete results folder; "
+                "run cspace-bayes fit again with --out pointing here"
+            )
+    posterior = None
+    if (folder / "posterior.nc").exists():
+        with xr.open_datatree(folder / "posterior.nc", engine="h5netcdf") as tree:
+            posterior = tree.load()
+    return Results(
+        task=load_task(folder / "task.toml"),
+        posterior=posterior,
+        summary=pd.read_csv(folder / "summary.csv"),
+        flags=pd.read_csv(folder / "flags.csv", keep_default_na=False),
+    )
