@@ -21,6 +21,7 @@ from cspace_bayes.models import (  # noqa: E402
     register_model,
 )
 from cspace_bayes.problem import Problem, build_problem  # noqa: E402
+from cspace_bayes.store import Results, load_results, save_results  # noqa: E402
 from cspace_bayes.task import Constraint, Feature, Task, load_task  # noqa: E402
 from cspace_bayes.tls import fit_tls  # noqa: E402
 
@@ -36,11 +37,14 @@ __all__ = [
     "InputError",
     "LinearForm",
     "Problem",
+    "Results",
     "Task",
     "build_problem",
     "fit_tls",
     "get_model",
     "load_demonstrations",
+    "load_results",
     "load_task",
     "register_model",
+    "save_results",
 ]
