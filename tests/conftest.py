@@ -16,3 +16,14 @@ def spindle():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def spindle_map(spindle):
+    """The simulated task's demonstrations and a map fit of them (joint mode)."""
+    from cspace_bayes import build_problem
+    from cspace_bayes.data import demonstrations_from_frame
+    from cspace_bayes.fit import fit
+
+    demos = demonstrations_from_frame(spindle.demonstrations, spindle.task)
+    return demos, fit(build_problem(spindle.task, demos), "map")

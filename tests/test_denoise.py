@@ -7,20 +7,16 @@ import pandas as pd
 import pytest
 import xarray as xr
 
-from cspace_bayes import build_problem
 from cspace_bayes.cli import main
-from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.denoise import denoise, denoise_configurations, path_draws, posterior_draws
 from cspace_bayes.errors import InputError
-from cspace_bayes.fit import fit
 from cspace_bayes.store import load_results, save_results
 
 
 @pytest.fixture(scope="module")
-def fitted(spindle, tmp_path_factory):
+def fitted(spindle_map, tmp_path_factory):
     """A map fit of the simulated task, saved and loaded back (Laplace draws as posterior)."""
-    demos = demonstrations_from_frame(spindle.demonstrations, spindle.task)
-    result = fit(build_problem(spindle.task, demos), "map")
+    demos, result = spindle_map
     folder = save_results(result, tmp_path_factory.mktemp("fit") / "results")
     return demos, result, folder, load_results(folder)
 

@@ -14,7 +14,8 @@ Two kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
 A constraint failing a determination check is ``needs_more_demonstration`` (more
 data is the fix; convergence figures are listed in its reasons too), else one
 failing a convergence check is ``not_converged``, else ``ok``. ``reasons`` also
-gives the range of every configuration variable over the constraint's data set.
+gives the range of every configuration variable over the constraint's data set,
+and ``advice`` what to demonstrate next (:mod:`cspace_bayes.advice`).
 """
 
 from __future__ import annotations
@@ -70,8 +71,13 @@ def _run_figures(result: FitResult) -> list[str]:
     return out
 
 
-def check(result: FitResult) -> pd.DataFrame:
-    """The flags table of ``result`` (columns ``constraint, status, reasons, advice``)."""
+def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
+    """The flags table of ``result`` (columns ``constraint, status, reasons, advice``).
+
+    ``advice`` is filled for every ``needs_more_demonstration`` constraint by
+    :func:`cspace_bayes.advice.advise` (what to demonstrate next), unless
+    ``advise_flagged`` is false.
+    """
     task = result.problem.task
     length_scale = task.length_scale
     run = _run_figures(result)
@@ -120,4 +126,11 @@ def check(result: FitResult) -> pd.DataFrame:
         rows.append(
             {"constraint": name, "status": status, "reasons": "; ".join(reasons), "advice": ""}
         )
-    return pd.DataFrame(rows, columns=list(FLAG_COLUMNS))
+    table = pd.DataFrame(rows, columns=list(FLAG_COLUMNS))
+    flagged = table.constraint[table.status == "needs_more_demonstration"]
+    if advise_flagged and len(flagged):
+        from cspace_bayes.advice import advise
+
+        advice = advise(result, flagged)
+        table["advice"] = [advice[c].text if c in advice else "" for c in table.constraint]
+    return table

@@ -117,6 +117,7 @@ def fit(
             stats=stats,
             posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
             mode=found,
+            layout_mode=mode,
         )
     samples = run_nuts(
         layout,
@@ -143,6 +144,7 @@ def fit(
         stats=stats,
         posterior=posterior,
         mode=found,
+        layout_mode=mode,
     )
 
 

@@ -54,6 +54,8 @@ class FitResult:
     mode : object or None
         For ``map`` and ``nuts``, the posterior mode found on the way
         (:class:`cspace_bayes.posterior.Mode`).
+    layout_mode : str
+        ``"joint"`` or ``"independent"``: how features were shared in the fit.
     """
 
     method: str
@@ -65,6 +67,7 @@ class FitResult:
     posterior: object | None = None
     flags: pd.DataFrame | None = field(default=None)
     mode: object | None = None
+    layout_mode: str = "joint"
 
     @property
     def constraints(self) -> tuple[str, ...]:

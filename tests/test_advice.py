@@ -1,0 +1,83 @@
+"""Advice: flagged constraints get a motion to demonstrate, and following it works."""
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from cspace_bayes import build_problem
+from cspace_bayes.advice import COLUMN, _path_on_surface, advise, data_rate
+from cspace_bayes.data import demonstrations_from_frame
+from cspace_bayes.diagnostics import check
+from cspace_bayes.fit import fit
+from cspace_bayes.kcr import kcr_bound
+from cspace_bayes.likelihood import make_layout
+from cspace_bayes.posterior import initial_flat
+
+
+def test_flags_follow_the_accuracy_limit_and_flagged_ones_get_advice(spindle, spindle_map):
+    _, result = spindle_map
+    problem, task = result.problem, result.problem.task
+    truth = spindle.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
+    layout = make_layout(problem)
+    bound = kcr_bound(layout, initial_flat(layout, truth, 1.0), 1.0)
+    flags = check(result).set_index("constraint")
+    for m, name in enumerate(problem.constraints):
+        ratio = max(
+            bound.sd[m, :3].max() / task.tolerance_length,
+            bound.angle_sd[m] / task.tolerance_angle,
+        )
+        if ratio > 2:
+            assert flags.loc[name, "status"] == "needs_more_demonstration", name
+        if ratio < 0.5:
+            assert flags.loc[name, "status"] == "ok", name
+        flagged = flags.loc[name, "status"] == "needs_more_demonstration"
+        assert bool(flags.loc[name, "advice"]) == flagged, name
+    # The constraints built to mirror the paper's poorly determined ones are flagged.
+    for name in ("j-3", "c-13", "c-15"):
+        assert flags.loc[name, "status"] == "needs_more_demonstration"
+    assert flags.loc["h-3", "advice"].startswith("vary theta from ")
+    assert "same vertex c" in flags.loc["c-13", "advice"]
+
+
+def test_following_the_advice_determines_the_constraint(spindle, spindle_map):
+    demos, result = spindle_map
+    advice = advise(result, ["h-3"])["h-3"]
+    assert advice.variable == "theta" and advice.seconds is not None
+    problem, task = result.problem, result.problem.task
+    q = problem.q[problem.data_set("h-3")]
+    assert advice.lo < q[:, 2].min() and advice.hi > q[:, 2].max()
+
+    # The advised segment, demonstrated on the TRUE surface and measured with the task's noise.
+    true_h3 = spindle.truth.set_index("constraint").loc["h-3"].to_numpy()
+    n = round(advice.seconds * data_rate(problem))
+    j = COLUMN[advice.variable]
+    desired = np.tile(spindle.true_q[demos.state == "21"][0], (n, 1))
+    desired[:, j] = np.linspace(advice.lo, advice.hi, n)
+    metric = np.diag(task.noise_sd**2)
+    metric[j, j] *= 1e-12
+    path, residual = _path_on_surface(
+        problem.models[problem.constraints.index("h-3")].phi,
+        jnp.asarray(true_h3),
+        jnp.asarray(desired),
+        jnp.asarray(metric),
+    )
+    assert np.abs(np.asarray(residual)).max() < 1e-9
+    measured = np.asarray(path) + np.random.default_rng(5).normal(0, task.noise_sd, (n, 4))
+    extra = pd.DataFrame(
+        {
+            "demo": "advised",
+            "t": np.arange(n) / data_rate(problem),
+            "state": "21",
+            "y": measured[:, 0],
+            "z": measured[:, 1],
+            "theta": measured[:, 2] / task.angle_factor,
+            "delta": measured[:, 3],
+        }
+    )
+    frame = pd.concat([spindle.demonstrations, extra], ignore_index=True)
+    refit = fit(build_problem(task, demonstrations_from_frame(frame, task)), "map")
+    flags = check(refit, advise_flagged=False).set_index("constraint")
+    assert flags.loc["h-3", "status"] == "ok", flags.loc["h-3", "reasons"]
+    before = result.sd[problem.constraints.index("h-3"), :3]
+    after = refit.sd[refit.constraints.index("h-3"), :3]
+    assert np.all(after < task.tolerance_length) and np.all(after < before / 5)
