@@ -10,6 +10,7 @@ import xarray as xr
 from cspace_bayes.cli import main
 from cspace_bayes.denoise import denoise, denoise_configurations, path_draws, posterior_draws
 from cspace_bayes.errors import InputError
+from cspace_bayes.evaluation import denoising_accuracy, true_residual
 from cspace_bayes.store import load_results, save_results
 
 
@@ -28,21 +29,7 @@ def denoised(fitted):
 
 
 def _true_residual(spindle, names):
-    truth = spindle.truth.set_index("constraint")
-    models = [spindle.task.constraints[n].model for n in names]
-    params = [jnp.asarray(truth.loc[n].to_numpy()) for n in names]
-    return lambda x: jnp.stack([m.phi(x, p) for m, p in zip(models, params, strict=True)])
-
-
-def _constrained_errors(spindle, names, q_true, q):
-    """Whitened error of ``q`` in the directions the state's true surfaces constrain."""
-    noise = spindle.task.noise_sd
-    g = np.asarray(jax.vmap(jax.jacfwd(_true_residual(spindle, names)))(jnp.asarray(q_true)))
-    out = []
-    for rows, e in zip(g * noise, (q - q_true) / noise, strict=True):
-        basis, _ = np.linalg.qr(rows.T)  # orthonormal basis of the constrained directions
-        out.append(basis.T @ e)
-    return np.concatenate(out)
+    return true_residual(spindle.task, spindle.truth, names)
 
 
 def test_denoised_paths_are_closer_to_the_truth_in_the_constrained_directions(
@@ -51,31 +38,19 @@ def test_denoised_paths_are_closer_to_the_truth_in_the_constrained_directions(
     demos, _, _, _ = fitted
     _, den = denoised
     assert np.array_equal(demos.frame["t"].to_numpy(), spindle.demonstrations["t"].to_numpy())
-    measured, cleaned, unmarked, within = [], [], [], []
-    for label in np.unique(demos.state):
-        names = spindle.task.states[label]
-        if not names:
-            continue
-        rows = np.flatnonzero(demos.state == label)
-        q_true = spindle.true_q[rows]
-        measured.append(_constrained_errors(spindle, names, q_true, demos.q[rows]))
-        error = _constrained_errors(spindle, names, q_true, den.q[rows]).reshape(len(rows), -1)
-        cleaned.append(error.ravel())
-        unmarked.append(error[den.status[rows] == "projected"].ravel())
-        residual = _true_residual(spindle, names)
-        phi_draws = np.asarray(jax.vmap(jax.vmap(residual))(jnp.asarray(den.draws[:, rows])))
-        phi = np.asarray(jax.vmap(residual)(jnp.asarray(den.q[rows])))
-        within.append((np.abs(phi) <= 2 * np.nanstd(phi_draws, axis=0, ddof=1)).ravel())
-
-    def rms(errors):
-        return np.sqrt(np.mean(np.concatenate(errors) ** 2))
-
-    assert 0.97 < rms(measured) < 1.03  # measurements are one noise sd off, by construction
-    # Figures of docs/denoising.md (map fit, seed 0): 0.58 over every contact sample, 0.48
-    # over those not marked 'far' (the poorly fitted g-5 accounts for most of the rest).
-    assert rms(cleaned) < 0.65
-    assert rms(unmarked) <= 0.5
-    assert np.mean(np.concatenate(within)) >= 0.95
+    table = denoising_accuracy(spindle.task, spindle.truth, demos, spindle.true_q, den)
+    pooled = table.set_index("state")
+    # Measurements are one noise sd off in the constrained directions, by construction.
+    assert 0.97 < pooled.loc["all", "measured"] < 1.03
+    # Figures of docs/denoising.md (map fit, seed 0, Laplace draws): 0.58 over every contact
+    # sample, 0.48 over those not marked 'far' (g-5's Laplace draws leave its data); a nuts
+    # posterior does better (0.14, benchmarks/denoise_accuracy.py), too slow for a test.
+    assert pooled.loc["all", "denoised"] < 0.65
+    assert pooled.loc["unmarked", "denoised"] <= 0.5
+    assert pooled.loc["all", "within_2sd"] >= 0.95
+    # Where the surfaces are well determined, denoising removes nearly all of the noise.
+    for label in ("8", "21", "27", "55"):
+        assert pooled.loc[label, "denoised"] < 0.1
 
 
 def test_free_space_passes_through_and_every_sample_is_kept(spindle, fitted, denoised):

@@ -70,9 +70,7 @@ class Batch:
     sample's j-th constraint's :math:`\xi(q_i)` and ``jac[j]`` (5, 4, n) its
     :math:`\partial\xi/\partial q` (JAX), so that :math:`r_j = \xi_j^\top\beta_j` and
     :math:`G_j = \beta_j^\top J_j` exactly. Each sample's β comes from broadcasting
-    over its run (static), never from a gather by a traced index: with a traced
-    index, XLA on the CPU ran NUTS several times slower and leaked memory with
-    chains on several devices.
+    over its run (static), so no traced index is needed.
     """
 
     runs: tuple[tuple[tuple[int, ...], int], ...] = dataclasses.field(metadata={"static": True})
@@ -99,10 +97,9 @@ class Layout:
     The flat vector is ``[c, d of each vertex..., b, alpha of each edge...]``.
 
     A layout is a JAX pytree: its arrays (the samples, the precomputed moments,
-    the noise) are leaves and the rest is static. Pass it to jitted functions
-    as an *argument*: captured in a closure its arrays become compile-time
-    constants, which on the CPU made every NUTS step about ten times slower and,
-    with chains on several devices, leaked a copy of them per step.
+    the noise) are leaves and the rest is static, so compiled functions take it
+    as an argument (one compilation serves every data set of the same
+    structure) instead of baking its arrays in as constants.
     """
 
     constraints: tuple[str, ...] = _static()
