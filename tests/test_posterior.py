@@ -1,6 +1,7 @@
 """MAP and NUTS: exact on noise-free data, near the truth with noise, ArviZ-ready output."""
 
 import math
+import warnings
 
 import arviz as az
 import jax
@@ -10,6 +11,8 @@ import pytest
 
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
+from cspace_bayes.diagnostics import check
+from cspace_bayes.errors import UndeterminedWarning
 from cspace_bayes.fit import fit
 from cspace_bayes.kcr import kcr_bound
 from cspace_bayes.likelihood import make_layout
@@ -130,3 +133,44 @@ def test_nuts_posterior_is_an_arviz_datatree(tmp_path):
     # A seed makes the run repeatable.
     same = fit(problem, "nuts", chains=2, draws=300, warmup=300, seed=5)
     np.testing.assert_array_equal(same.posterior.posterior["c"].values, post["c"].values)
+
+
+def degenerate_data(seed=0, n=150):
+    """The floor swept widely, but the wall touched at one configuration only (20 samples)."""
+    rng = np.random.default_rng(seed)
+    theta = np.radians(np.linspace(-20, 35, n)) + 0.02 * np.sin(np.arange(n) / 7)
+    floor = solve(
+        FLOOR, np.column_stack([np.linspace(0, 0.1, n), np.zeros(n), theta, 0 * theta]), 1
+    )
+    still = np.column_stack([np.zeros(20), np.full(20, 0.35), np.full(20, 0.1), np.zeros(20)])
+    wall = solve(WALL, still, 0)
+    above, beside = np.array([0, 0.004, 0, 0]), np.array([0.004, 0, 0, 0])  # approach: φ > 0
+    q = np.r_[floor[:12] + above, floor, wall[:1] + beside, wall]
+    q = q + rng.normal(size=q.shape) * NOISE
+    frame = pd.DataFrame(
+        {
+            "demo": "D1",
+            "t": np.arange(len(q)) / 120,
+            "state": ["2"] * 12 + ["8"] * n + ["2"] + ["9"] * 20,
+        }
+    )
+    for k, c in enumerate(("y", "z", "theta", "delta")):
+        frame[c] = q[:, k]
+    task = small_task()
+    return build_problem(task, demonstrations_from_frame(frame, task))
+
+
+@pytest.mark.parametrize("method", ["map", "nuts"])
+def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
+    problem = degenerate_data()
+    settings = {"chains": 2, "draws": 100, "warmup": 100} if method == "nuts" else {}
+    with pytest.warns(UndeterminedWarning, match="the data do not determine b-8"):
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*(ess|rhat|R-hat).*")
+            result = fit(problem, method, mode="independent", **settings)
+    assert np.isfinite(result.params).all() and np.isfinite(result.sd).all()
+    b8 = result.constraints.index("b-8")
+    assert result.sd[b8, :3].max() > 0.1  # metres: the prior's scale, not a point value
+    assert result.sd[1 - b8, :3].max() < 0.01  # the widely swept floor stays determined
+    flags = check(result).set_index("constraint")
+    assert flags.loc["b-8", "status"] == "needs_more_demonstration"

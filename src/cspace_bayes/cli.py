@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from pathlib import Path
 
 __all__ = ["main"]
@@ -157,6 +158,7 @@ def _simulate(args) -> int:
 
 def _fit(args) -> int:
     from cspace_bayes.data import load_demonstrations
+    from cspace_bayes.errors import UndeterminedWarning
     from cspace_bayes.fit import fit
     from cspace_bayes.problem import build_problem
     from cspace_bayes.store import save_results
@@ -165,18 +167,27 @@ def _fit(args) -> int:
     task = load_task(args.task)
     demos = load_demonstrations(args.data, task)
     problem = build_problem(task, demos)
-    result = fit(
-        problem,
-        method=args.method,
-        mode=args.mode,
-        seed=args.seed,
-        chains=args.chains,
-        draws=args.draws,
-        warmup=args.warmup,
-        max_tree_depth=args.max_tree_depth,
-        chain_method=args.chain_method,
-        progress=args.method == "nuts" and sys.stderr.isatty(),
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UndeterminedWarning)
+        result = fit(
+            problem,
+            method=args.method,
+            mode=args.mode,
+            seed=args.seed,
+            chains=args.chains,
+            draws=args.draws,
+            warmup=args.warmup,
+            max_tree_depth=args.max_tree_depth,
+            chain_method=args.chain_method,
+            progress=args.method == "nuts" and sys.stderr.isatty(),
+        )
+    for warning in caught:
+        if issubclass(warning.category, UndeterminedWarning):
+            print(f"warning: {warning.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(
+                warning.message, warning.category, warning.filename, warning.lineno
+            )
     save_results(result, args.out)
     table = result.estimates()
     flags = result.flag_table().set_index("constraint")["status"]

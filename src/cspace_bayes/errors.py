@@ -11,3 +11,7 @@ class InputError(ValueError):
     The message is one sentence that names the file, the row or key, what is
     wrong and how to mend it. The command line prints it and exits with status 2.
     """
+
+
+class UndeterminedWarning(UserWarning):
+    """The data leave some constraint's parameters to the prior: its posterior is wide."""

@@ -9,6 +9,7 @@ then either the Laplace standard deviations (``map``) or NUTS from the mode
 
 from __future__ import annotations
 
+import warnings
 from statistics import NormalDist
 
 import jax
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.errors import InputError
+from cspace_bayes.errors import InputError, UndeterminedWarning
 from cspace_bayes.fns import fns_params
 from cspace_bayes.likelihood import constraint_params, make_layout
 from cspace_bayes.models import PARAMETER_NAMES
@@ -26,7 +27,7 @@ from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
 from cspace_bayes.tls import fit_tls
 
-__all__ = ["METHODS", "MODES", "fit", "starting_estimates"]
+__all__ = ["METHODS", "MODES", "fit", "starting_estimates", "undetermined"]
 
 METHODS = ("tls", "map", "nuts")
 MODES = ("joint", "independent")
@@ -108,16 +109,18 @@ def fit(
         )
         draws_ = laplace_draws(layout, found.flat, cov, seed=seed)
         draws_[:, :, flips] = flip(draws_[:, :, flips])
-        return FitResult(
-            method="map",
-            problem=problem,
-            params=params,
-            sd=sd,
-            orientation=rules,
-            stats=stats,
-            posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
-            mode=found,
-            layout_mode=mode,
+        return _warn_undetermined(
+            FitResult(
+                method="map",
+                problem=problem,
+                params=params,
+                sd=sd,
+                orientation=rules,
+                stats=stats,
+                posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
+                mode=found,
+                layout_mode=mode,
+            )
         )
     samples = run_nuts(
         layout,
@@ -135,17 +138,50 @@ def fit(
     draws_[:, :, flips] = flip(draws_[:, :, flips])
     posterior = _datatree(problem, draws_, samples.stats, method="nuts", mode=mode, seed=seed)
     stats = _posterior_stats(posterior, problem.constraints)
-    return FitResult(
-        method="nuts",
-        problem=problem,
-        params=draws_.mean(axis=(0, 1)),
-        sd=draws_.std(axis=(0, 1), ddof=1),
-        orientation=rules,
-        stats=stats,
-        posterior=posterior,
-        mode=found,
-        layout_mode=mode,
+    return _warn_undetermined(
+        FitResult(
+            method="nuts",
+            problem=problem,
+            params=draws_.mean(axis=(0, 1)),
+            sd=draws_.std(axis=(0, 1), ddof=1),
+            orientation=rules,
+            stats=stats,
+            posterior=posterior,
+            mode=found,
+            layout_mode=mode,
+        )
     )
+
+
+#: A posterior sd of b, c or d above this share of the prior's, or of the normal
+#: direction above this many radians, means the data leave the constraint to the prior.
+UNDETERMINED_SHARE = 0.5
+UNDETERMINED_ANGLE = 0.5
+
+
+def undetermined(result: FitResult) -> list[str]:
+    """Constraints whose posterior the data barely narrowed (see :data:`UNDETERMINED_SHARE`)."""
+    if result.sd is None:
+        return []
+    length = result.problem.task.length_scale
+    lengths = result.sd[:, :3].max(axis=1) > UNDETERMINED_SHARE * length
+    angles = np.hypot(result.sd[:, 3], result.sd[:, 4]) > UNDETERMINED_ANGLE
+    return [c for c, bad in zip(result.constraints, lengths | angles, strict=True) if bad]
+
+
+def _warn_undetermined(result: FitResult) -> FitResult:
+    names = undetermined(result)
+    if names:
+        sd = 1e3 * result.sd[[result.constraints.index(n) for n in names], :3].max()
+        prior = 1e3 * result.problem.task.length_scale
+        warnings.warn(
+            f"the data do not determine {', '.join(names)}: the posterior is wide (sd of b, c, d "
+            f"up to {sd:.0f} mm against the prior's {prior:.0f} mm, or the normal's above "
+            f"{UNDETERMINED_ANGLE:g} rad); see flags.csv and demonstrate more",
+            UndeterminedWarning,
+            stacklevel=3,
+        )
+    return result
 
 
 #: Draws of the Laplace approximation that ``map`` stores as its posterior.
