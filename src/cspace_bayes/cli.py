@@ -195,7 +195,7 @@ def _fit(args) -> int:
     with _pandas_print_options():
         print(f"{result.method} estimates of {len(table)} constraints ({len(demos)} samples):")
         print(table.to_string(float_format=lambda v: f"{v:9.4f}"))
-    written = "summary.csv, flags.csv" + (
+    written = "summary.csv, flags.csv, task.toml" + (
         " and posterior.nc" if result.posterior is not None else ""
     )
     print(f"wrote {args.out}/{written}")
