@@ -16,6 +16,7 @@ problem and the fix, and exits with status 2; nothing is half-written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import warnings
@@ -188,6 +189,8 @@ def _fit(args) -> int:
             warnings.warn_explicit(
                 warning.message, warning.category, warning.filename, warning.lineno
             )
+    # The checks (and the advice) run once; saving and printing use the same table.
+    result = dataclasses.replace(result, flags=result.flag_table())
     save_results(result, args.out)
     table = result.estimates()
     flags = result.flag_table().set_index("constraint")["status"]
