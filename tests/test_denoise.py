@@ -174,3 +174,17 @@ def test_cli_denoise_with_a_tls_fit_asks_for_a_posterior(spindle, fitted, tmp_pa
     assert main([*argv, "--out", str(tmp_path / "x.csv")]) == 2
     assert "has no posterior.nc (a tls fit has no posterior)" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_a_sample_whose_surfaces_do_not_meet_is_failed_and_kept(spindle):
+    names = tuple(spindle.truth.constraint)
+    params = np.array(spindle.truth.set_index("constraint").loc[list(names)], dtype=float)
+    params[names.index("g-5")] = [5.0, 0.05, 0.245, 0.0, 1.0]  # 5 m away: no intersection
+    q = np.array([[0.1, 0.4, 0.1, 0.0], [0.0, 0.2, 0.0, 0.0]])
+    den = denoise_configurations(
+        spindle.task, q, np.array(["29", "2"]), names, np.stack([params] * 3)
+    )
+    assert list(den.status) == ["failed", "free"]
+    assert list(den.converged) == [0, 3]
+    np.testing.assert_array_equal(den.q, q)  # the measurement is kept
+    assert np.isnan(den.sd[0]).all() and (den.sd[1] == 0).all()

@@ -29,6 +29,7 @@ Every sample is kept. Its ``status`` is
 from __future__ import annotations
 
 import functools
+import warnings
 from dataclasses import dataclass
 
 import jax
@@ -253,9 +254,12 @@ def denoise_configurations(
         out[:, contact] = np.where(ok[..., None], projected, np.nan)
         used[contact] = ok.sum(axis=0)
     failed = contact & (used < MIN_CONVERGED * s)
-    with np.errstate(invalid="ignore"):
-        mean = np.nanmean(np.where(failed[None, :, None], 0.0, out), axis=0)
-        sd = np.nanstd(out, axis=0, ddof=1) if s > 1 else np.zeros_like(mean)
+    filled = np.where(failed[None, :, None], 0.0, out)  # failed samples are set below
+    with warnings.catch_warnings():
+        # A sample with a single converged draw has no sd (NaN), which is what it reports.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(filled, axis=0)
+        sd = np.nanstd(filled, axis=0, ddof=1) if s > 1 else np.zeros_like(mean)
     mean[~contact], sd[~contact] = q[~contact], 0.0
     mean[failed], sd[failed] = q[failed], np.nan
     distance = np.sqrt(np.sum(((mean - q) / noise_sd) ** 2, axis=1))
