@@ -180,7 +180,8 @@ def advise(result, constraints) -> dict[str, Advice]:
         q = problem.q[problem.data_set(m)]
         anchor = q[np.argsort(q[:, 2])[len(q) // 2]]  # the sample of median theta
         names = VARIABLES if model.uses_head else VARIABLES[:3]
-        segments = []  # (widening, variable, lo, hi, data lo, data hi, information per sample)
+        # Per widening: (variable, lo, hi, data lo, data hi, information per sample).
+        segments = {widen: [] for widen in WIDENINGS}
         for widen in WIDENINGS:
             for variable in names:
                 j = COLUMN[variable]
@@ -204,15 +205,13 @@ def advise(result, constraints) -> dict[str, Advice]:
                 if good.sum() < PATH_SAMPLES // 2:
                     continue
                 per_sample = segment_information(layout, flat, m, path[good]) / good.sum()
-                segments.append((widen, variable, lo, hi, lo0, hi0, per_sample))
+                segments[widen].append((variable, lo, hi, lo0, hi0, per_sample))
         best = None  # the candidate with the smallest worst ratio sd / tolerance
         advice = None
         # The narrowest widening that can reach the tolerance, then the shortest duration.
         for widen in WIDENINGS:
             for seconds in DURATIONS:
-                for w, variable, lo, hi, lo0, hi0, per_sample in segments:
-                    if w != widen:
-                        continue
+                for variable, lo, hi, lo0, hi0, per_sample in segments[widen]:
                     total = info + seconds * rate * per_sample
                     sd, angle_sd = _predicted(layout, flat, total, m)
                     worst = max(sd.max() / task.tolerance_length, angle_sd / task.tolerance_angle)

@@ -185,11 +185,6 @@ def _project_draws(phis, q, draws, constraint_slot, model_slot, mask, iterations
     return jax.lax.map(per_draw, draws)
 
 
-def _noise_sd(task: Task) -> np.ndarray:
-    sd = np.asarray(task.noise_sd, dtype=np.float64)
-    return np.where(np.isnan(sd), 1.0, sd)
-
-
 def denoise_configurations(
     task: Task,
     q: np.ndarray,
@@ -232,7 +227,7 @@ def denoise_configurations(
             "the label"
         )
     phis, model_slot, constraint_slot, mask = _slots(task, states, names)
-    noise_sd = _noise_sd(task)
+    noise_sd = task.metric_noise_sd
     n, s = len(q), len(draws)
     out = np.broadcast_to(q, (s, n, 4)).copy()
     contact = mask.any(axis=1)

@@ -122,7 +122,7 @@ def build_problem(task: Task, demos: Demonstrations) -> Problem:
         vertex_index=np.array([feature_index[c.vertex] for c in specs], dtype=np.int64),
         edge_index=np.array([feature_index[c.edge] for c in specs], dtype=np.int64),
         groups=tuple(groups),
-        noise_sd=np.where(np.isnan(task.noise_sd), 1.0, task.noise_sd),
+        noise_sd=task.metric_noise_sd,
     )
     for m, name in enumerate(constraints):
         n = problem.data_set(m).size

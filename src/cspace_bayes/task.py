@@ -88,6 +88,15 @@ class Task:
         """Radians per unit of ``angle_unit``."""
         return math.pi / 180.0 if self.angle_unit == "deg" else 1.0
 
+    @property
+    def metric_noise_sd(self) -> np.ndarray:
+        """Noise sd of ``(y, z, theta, delta)``, with 1 for a ``delta`` the task leaves out.
+
+        No model without the head depends on ``delta``, so its weight is immaterial;
+        1 keeps the noise metric regular.
+        """
+        return np.where(np.isnan(self.noise_sd), 1.0, self.noise_sd)
+
     def uses_head(self, constraint_names) -> bool:
         """Whether any of the named constraints depends on ``delta``."""
         return any(self.constraints[name].model.uses_head for name in constraint_names)
