@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Make the virtual environment .venv/ in this folder and install cspace_bayes into it.
 #   ./setup.sh           the library and its command line
-#   ./setup.sh --test    also what the tests need (pytest, ruff)
+#   ./setup.sh --test    also what the tests need (pytest, ruff) and, where apt-get can
+#                        install it (as root), Debian's Chromium for the report's render test
 # It looks for a Python 3.12 or newer by itself: $PYTHON if set, then python3.14 ... python3
 # on PATH, then the versions installed under pyenv. An existing .venv is reused when its
 # Python is new enough.
@@ -9,9 +10,10 @@ set -euo pipefail
 cd "$(dirname "$0")"
 
 extras=""
+browser=0
 for arg in "$@"; do
   case "$arg" in
-    --test) extras="[test]" ;;
+    --test) extras="[test]"; browser=1 ;;
     *) echo "setup.sh: unknown option '$arg' (known: --test)" >&2; exit 2 ;;
   esac
 done
@@ -43,3 +45,13 @@ else
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet -e ".${extras}"
+
+if [ "$browser" = 1 ] && ! command -v chromium >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    { apt-get install -y --no-install-recommends chromium >/dev/null 2>&1 ||
+      { apt-get update >/dev/null 2>&1 && apt-get install -y --no-install-recommends chromium >/dev/null 2>&1; }; } ||
+      echo "setup.sh: could not install chromium; the report's render test will be skipped" >&2
+  else
+    echo "setup.sh: chromium not found; the report's render test will be skipped" >&2
+  fi
+fi

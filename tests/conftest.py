@@ -27,3 +27,11 @@ def spindle_map(spindle):
 
     demos = demonstrations_from_frame(spindle.demonstrations, spindle.task)
     return demos, fit(build_problem(spindle.task, demos), "map")
+
+
+@pytest.fixture(scope="session")
+def spindle_flags(spindle_map):
+    """The checks and advice of the map fit (about 30 s, so made once)."""
+    from cspace_bayes.diagnostics import check
+
+    return check(spindle_map[1])

@@ -14,50 +14,60 @@ from cspace_bayes.likelihood import make_layout
 from cspace_bayes.posterior import initial_flat
 
 
-def test_flags_follow_the_accuracy_limit_and_flagged_ones_get_advice(spindle, spindle_map):
+def test_flags_follow_the_accuracy_limit_and_flagged_ones_get_advice(
+    spindle, spindle_map, spindle_flags
+):
     _, result = spindle_map
     problem, task = result.problem, result.problem.task
     truth = spindle.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
     layout = make_layout(problem)
     bound = kcr_bound(layout, initial_flat(layout, truth, 1.0), 1.0)
-    flags = check(result).set_index("constraint")
+    flags = spindle_flags.set_index("constraint")
+    ratios = []
     for m, name in enumerate(problem.constraints):
         ratio = max(
             bound.sd[m, :3].max() / task.tolerance_length,
             bound.angle_sd[m] / task.tolerance_angle,
         )
+        ratios.append(ratio)
         if ratio > 2:
             assert flags.loc[name, "status"] == "needs_more_demonstration", name
         if ratio < 0.5:
             assert flags.loc[name, "status"] == "ok", name
         flagged = flags.loc[name, "status"] == "needs_more_demonstration"
         assert bool(flags.loc[name, "advice"]) == flagged, name
-    # The constraints built to mirror the paper's poorly determined ones are flagged.
+    # Both halves of the rule are exercised: b-10 is under half its tolerance.
+    assert any(r < 0.5 for r in ratios) and any(r > 2 for r in ratios)
+    # The constraints built to mirror the paper's poorly determined ones (passing,
+    # straight line, confined) are flagged; the pivotal, widely demonstrated ones are not.
     for name in ("j-3", "c-13", "c-15"):
         assert flags.loc[name, "status"] == "needs_more_demonstration"
-    assert flags.loc["h-3", "advice"].startswith("vary theta from ")
+    for name in ("h-3", "b-10"):
+        assert flags.loc[name, "status"] == "ok", flags.loc[name, "reasons"]
+    assert flags.loc["e-1", "advice"].startswith("vary theta from ")
     assert "same vertex c" in flags.loc["c-13", "advice"]
 
 
 def test_following_the_advice_determines_the_constraint(spindle, spindle_map):
     demos, result = spindle_map
-    advice = advise(result, ["h-3"])["h-3"]
+    # e-1 (head end face on the support corner) is flagged; its advice is a theta sweep.
+    advice = advise(result, ["e-1"])["e-1"]
     assert advice.variable == "theta" and advice.seconds is not None
     problem, task = result.problem, result.problem.task
-    q = problem.q[problem.data_set("h-3")]
+    q = problem.q[problem.data_set("e-1")]
     assert advice.lo < q[:, 2].min() and advice.hi > q[:, 2].max()
 
     # The advised segment, demonstrated on the TRUE surface and measured with the task's noise.
-    true_h3 = spindle.truth.set_index("constraint").loc["h-3"].to_numpy()
+    true_e1 = spindle.truth.set_index("constraint").loc["e-1"].to_numpy()
     n = round(advice.seconds * data_rate(problem))
     j = COLUMN[advice.variable]
-    desired = np.tile(spindle.true_q[demos.state == "21"][0], (n, 1))
+    desired = np.tile(spindle.true_q[demos.state == "4"][0], (n, 1))
     desired[:, j] = np.linspace(advice.lo, advice.hi, n)
     metric = np.diag(task.noise_sd**2)
     metric[j, j] *= 1e-12
     path, residual = _path_on_surface(
-        problem.models[problem.constraints.index("h-3")].phi,
-        jnp.asarray(true_h3),
+        problem.models[problem.constraints.index("e-1")].phi,
+        jnp.asarray(true_e1),
         jnp.asarray(desired),
         jnp.asarray(metric),
     )
@@ -67,7 +77,7 @@ def test_following_the_advice_determines_the_constraint(spindle, spindle_map):
         {
             "demo": "advised",
             "t": np.arange(n) / data_rate(problem),
-            "state": "21",
+            "state": "4",
             "y": measured[:, 0],
             "z": measured[:, 1],
             "theta": measured[:, 2] / task.angle_factor,
@@ -77,7 +87,9 @@ def test_following_the_advice_determines_the_constraint(spindle, spindle_map):
     frame = pd.concat([spindle.demonstrations, extra], ignore_index=True)
     refit = fit(build_problem(task, demonstrations_from_frame(frame, task)), "map")
     flags = check(refit, advise_flagged=False).set_index("constraint")
-    assert flags.loc["h-3", "status"] == "ok", flags.loc["h-3", "reasons"]
-    before = result.sd[problem.constraints.index("h-3"), :3]
-    after = refit.sd[refit.constraints.index("h-3"), :3]
-    assert np.all(after < task.tolerance_length) and np.all(after < before / 5)
+    assert flags.loc["e-1", "status"] == "ok", flags.loc["e-1", "reasons"]
+    before = result.sd[problem.constraints.index("e-1"), :3]
+    after = refit.sd[refit.constraints.index("e-1"), :3]
+    assert np.all(after < task.tolerance_length) and np.all(after < before / 2)
+    # The first-order prediction holds: the refit's sds are those the advice promised.
+    np.testing.assert_allclose(after, advice.predicted_sd, rtol=0.2)

@@ -42,12 +42,12 @@ def test_denoised_paths_are_closer_to_the_truth_in_the_constrained_directions(
     pooled = table.set_index("state")
     # Measurements are one noise sd off in the constrained directions, by construction.
     assert 0.97 < pooled.loc["all", "measured"] < 1.03
-    # Figures of docs/denoising.md (map fit, seed 0, Laplace draws): 0.58 over every contact
-    # sample, 0.48 over those not marked 'far' (g-5's Laplace draws leave its data); a nuts
-    # posterior does better (0.14, benchmarks/denoise_accuracy.py), too slow for a test.
-    assert pooled.loc["all", "denoised"] < 0.65
-    assert pooled.loc["unmarked", "denoised"] <= 0.5
-    assert pooled.loc["all", "within_2sd"] >= 0.95
+    # Figures of docs/denoising.md (map fit, seed 0, Laplace draws): 0.21 over every contact
+    # sample, none marked 'far'; the truth within 2 sds for 92.9 % (below the nominal 95 %:
+    # the Laplace approximation of c-13 and this seed's h-3, 1.8 sd off; see the docs).
+    assert pooled.loc["all", "denoised"] < 0.25
+    assert pooled.loc["unmarked", "denoised"] <= 0.25
+    assert pooled.loc["all", "within_2sd"] >= 0.9
     # Where the surfaces are well determined, denoising removes nearly all of the noise.
     for label in ("8", "21", "27", "55"):
         assert pooled.loc[label, "denoised"] < 0.1

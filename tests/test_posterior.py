@@ -89,6 +89,25 @@ def test_map_recovers_noise_free_data_exactly():
     assert result.orientation == ("approach", "approach")
 
 
+def test_laplace_covariance_of_an_indefinite_hessian_flips_its_negative_curvature():
+    from cspace_bayes.posterior import laplace_cov
+
+    problem = small_data(1)
+    result = fit(problem, "map")
+    layout = make_layout(problem)
+    cov, sd = laplace_cov(layout, result.mode)
+    values, vectors = np.linalg.eigh(result.mode.hessian)
+    assert values.min() > 0
+    # A mode search stalled on a valley's side: the same Hessian, its flattest curvature negative.
+    v = vectors[:, 0]
+    saddle = result.mode._replace(hessian=result.mode.hessian - 2 * values[0] * np.outer(v, v))
+    assert np.linalg.eigvalsh(saddle.hessian).min() < 0
+    cov_saddle, sd_saddle = laplace_cov(layout, saddle)
+    assert np.linalg.eigvalsh(cov_saddle).min() > 0
+    np.testing.assert_allclose(cov_saddle, cov, rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(sd_saddle, sd, rtol=1e-8)
+
+
 @pytest.mark.parametrize("mode", ["joint", "independent"])
 def test_map_is_near_the_truth_with_honest_laplace_sd(mode):
     problem = small_data(1)

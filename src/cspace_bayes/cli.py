@@ -70,6 +70,15 @@ def _parser() -> argparse.ArgumentParser:
         help="run NUTS chains in lockstep on one device (default) or one per CPU device "
         "(faster, but its memory grows with every step; see docs/model.md)",
     )
+    fit.add_argument(
+        "--no-report", action="store_true", help="do not write report.html into the folder"
+    )
+    rep = sub.add_parser("report", help="write the HTML report of a results folder")
+    rep.add_argument("results", type=Path, help="results folder of cspace-bayes fit")
+    rep.add_argument(
+        "--truth", type=Path, help="true parameters (truth.csv) to show beside the estimates"
+    )
+    rep.add_argument("--out", type=Path, help="file to write (default RESULTS/report.html)")
     den = sub.add_parser(
         "denoise", help="project demonstrations onto the fitted C-surfaces, with uncertainty"
     )
@@ -162,7 +171,8 @@ def _fit(args) -> int:
     from cspace_bayes.errors import UndeterminedWarning
     from cspace_bayes.fit import fit
     from cspace_bayes.problem import build_problem
-    from cspace_bayes.store import save_results
+    from cspace_bayes.report import write_report
+    from cspace_bayes.store import Results, write_folder_atomically, write_results
     from cspace_bayes.task import load_task
 
     task = load_task(args.task)
@@ -191,17 +201,37 @@ def _fit(args) -> int:
             )
     # The checks (and the advice) run once; saving and printing use the same table.
     result = dataclasses.replace(result, flags=result.flag_table())
-    save_results(result, args.out)
+
+    def write(folder):
+        write_results(result, folder)
+        if not args.no_report:
+            write_report(Results.from_fit(result), problem, folder / "report.html")
+
+    write_folder_atomically(args.out, write)
     table = result.estimates()
     flags = result.flag_table().set_index("constraint")["status"]
     table["status"] = flags.reindex(table.index)
     with _pandas_print_options():
         print(f"{result.method} estimates of {len(table)} constraints ({len(demos)} samples):")
         print(table.to_string(float_format=lambda v: f"{v:9.4f}"))
-    written = "summary.csv, flags.csv, task.toml" + (
-        " and posterior.nc" if result.posterior is not None else ""
+    written = ", ".join(
+        ["summary.csv", "flags.csv", "task.toml", "demonstrations.csv"]
+        + (["posterior.nc"] if result.posterior is not None else [])
+        + ([] if args.no_report else ["report.html"])
     )
     print(f"wrote {args.out}/{written}")
+    return 0
+
+
+def _report(args) -> int:
+    from cspace_bayes.report import load_truth, write_report
+    from cspace_bayes.store import load_results
+
+    results = load_results(args.results)
+    problem = results.problem()
+    truth = None if args.truth is None else load_truth(args.truth, problem.constraints)
+    out = write_report(results, problem, args.out or args.results / "report.html", truth)
+    print(f"wrote {out}")
     return 0
 
 
@@ -223,7 +253,7 @@ def main(argv=None) -> int:
     from cspace_bayes.errors import InputError
 
     try:
-        commands = {"simulate": _simulate, "fit": _fit, "denoise": _denoise}
+        commands = {"simulate": _simulate, "fit": _fit, "denoise": _denoise, "report": _report}
         return commands[args.command](args)
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -199,9 +199,17 @@ def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
     """Laplace covariance of the flat vector and sds of every constraint's (b, c, d, e, f).
 
     The flat covariance is the inverse Hessian of the negative log posterior; the
-    constraint parameters' sds follow by the delta method.
+    constraint parameters' sds follow by the delta method. Where the Hessian is not
+    positive definite (a mode search that stalled on the side of a curved valley,
+    reported in :attr:`Mode.message`), each negative curvature is flipped to its
+    absolute value, as in the saddle-free Newton step, so that the covariance is a
+    valid one: an approximation, of a point that is only nearly a mode.
     """
-    cov = np.linalg.pinv(mode.hessian, hermitian=True)
+    values, vectors = np.linalg.eigh(0.5 * (mode.hessian + mode.hessian.T))
+    values = np.abs(values)
+    values = np.maximum(values, values.max() * np.finfo(np.float64).eps)
+    cov = (vectors / values) @ vectors.T
+    cov = 0.5 * (cov + cov.T)
     return cov, constraint_sd(layout, mode.flat, cov)
 
 

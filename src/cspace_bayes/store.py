@@ -4,8 +4,10 @@
 it into place only once every file is complete; an existing ``out`` is replaced
 only then. :func:`load_results` reads a folder back for another program.
 
-A folder holds ``summary.csv``, ``flags.csv``, ``task.toml`` (the task as
-fitted) and, for ``map`` and ``nuts``, ``posterior.nc``.
+A folder holds ``summary.csv``, ``flags.csv``, ``task.toml`` and
+``demonstrations.csv`` (the task and the samples as fitted, so that a report or
+another program needs nothing else), for ``map`` and ``nuts`` ``posterior.nc``,
+and, when written by ``cspace-bayes fit``, ``report.html``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,9 @@ from typing import NamedTuple
 
 import pandas as pd
 
+from cspace_bayes.data import Demonstrations, load_demonstrations
 from cspace_bayes.errors import InputError
+from cspace_bayes.problem import Problem, build_problem
 from cspace_bayes.results import FitResult
 from cspace_bayes.task import Task, load_task, task_to_toml
 
@@ -28,6 +32,7 @@ __all__ = [
     "save_results",
     "write_file_atomically",
     "write_folder_atomically",
+    "write_results",
 ]
 
 
@@ -64,6 +69,9 @@ def write_file_atomically(out, write) -> Path:
     tmp = Path(name)
     try:
         write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o666 & ~umask)  # mkstemp makes the file private; give it a usual mode
         tmp.replace(out)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -71,26 +79,53 @@ def write_file_atomically(out, write) -> Path:
     return out
 
 
+def write_results(result: FitResult, folder) -> None:
+    """Write ``summary.csv``, ``flags.csv``, ``task.toml``, ``demonstrations.csv`` and, for a
+    posterior, ``posterior.nc`` into the existing ``folder`` (not atomic: see
+    :func:`save_results`)."""
+    folder = Path(folder)
+    result.summary().to_csv(folder / "summary.csv", index=False)
+    result.flag_table().to_csv(folder / "flags.csv", index=False)
+    (folder / "task.toml").write_text(task_to_toml(result.problem.task), encoding="utf-8")
+    result.problem.demos.frame.to_csv(folder / "demonstrations.csv", index=False)
+    if result.posterior is not None:
+        result.posterior.to_netcdf(folder / "posterior.nc", engine="h5netcdf")
+
+
 def save_results(result: FitResult, out) -> Path:
-    """Write ``summary.csv``, ``flags.csv`` and, for a posterior, ``posterior.nc`` to ``out``."""
-
-    def write(folder: Path):
-        result.summary().to_csv(folder / "summary.csv", index=False)
-        result.flag_table().to_csv(folder / "flags.csv", index=False)
-        (folder / "task.toml").write_text(task_to_toml(result.problem.task), encoding="utf-8")
-        if result.posterior is not None:
-            result.posterior.to_netcdf(folder / "posterior.nc", engine="h5netcdf")
-
-    return write_folder_atomically(out, write)
+    """Write the results folder ``out`` (:func:`write_results`), whole or not at all."""
+    return write_folder_atomically(out, lambda folder: write_results(result, folder))
 
 
 class Results(NamedTuple):
-    """A results folder read back: the task, the posterior (or ``None``), and the tables."""
+    """A results folder read back: the task, the posterior (or ``None``), the tables, and
+    the demonstrations fitted (``None`` for a folder written before they were kept)."""
 
     task: Task
     posterior: object | None  # xarray.DataTree
     summary: pd.DataFrame
     flags: pd.DataFrame
+    demonstrations: Demonstrations | None = None
+
+    @classmethod
+    def from_fit(cls, result: FitResult) -> Results:
+        """What :func:`load_results` would read back from ``save_results(result, ...)``."""
+        return cls(
+            task=result.problem.task,
+            posterior=result.posterior,
+            summary=result.summary(),
+            flags=result.flag_table(),
+            demonstrations=result.problem.demos,
+        )
+
+    def problem(self) -> Problem:
+        """The fitted problem, rebuilt from the folder's task and demonstrations."""
+        if self.demonstrations is None:
+            raise InputError(
+                f"{Path(self.task.source).parent}: the results folder has no demonstrations.csv "
+                "(older folders lack it); run cspace-bayes fit again to write it"
+            )
+        return build_problem(self.task, self.demonstrations)
 
 
 def load_results(folder) -> Results:
@@ -122,9 +157,14 @@ def load_results(folder) -> Results:
     if (folder / "posterior.nc").exists():
         with xr.open_datatree(folder / "posterior.nc", engine="h5netcdf") as tree:
             posterior = tree.load()
+    task = load_task(folder / "task.toml")
+    demonstrations = None
+    if (folder / "demonstrations.csv").exists():
+        demonstrations = load_demonstrations(folder / "demonstrations.csv", task)
     return Results(
-        task=load_task(folder / "task.toml"),
+        task=task,
         posterior=posterior,
         summary=pd.read_csv(folder / "summary.csv"),
         flags=pd.read_csv(folder / "flags.csv", keep_default_na=False),
+        demonstrations=demonstrations,
     )

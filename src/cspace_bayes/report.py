@@ -1,0 +1,417 @@
+"""The HTML report of a fit: what was estimated, how well, and what to demonstrate next.
+
+One self-contained page (inline CSS, figures as embedded PNG; no scripts, no network):
+
+* the estimates in the form of the paper's Table 1 (estimate, sd and 90 % interval
+  per parameter, the true value beside it when a ``truth.csv`` is given, and the
+  states of each constraint's data set), with each constraint's status;
+* the flags: status, reasons and advice, as in ``flags.csv``;
+* for each constraint, its data on its surface: the residual φ(q_i; estimate) of
+  every sample of its data set against each configuration variable φ depends on,
+  the demonstrated range of that variable shaded, and the posterior's 90 % band of
+  the surface's offset φ(q; draw) − φ(q; estimate) along a sweep of the variable
+  beyond that range (narrow where the data pin the surface, fanning out where
+  they do not);
+* pair plots (arviz-plots) of (b, c, d) of the constraints that need more
+  demonstration, and rank and trace plots of those that did not converge.
+
+:func:`report_html` builds the page from a results folder's contents and the
+demonstrations; :func:`write_report` writes it atomically.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html
+import io
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from cspace_bayes.advice import MIN_SPAN
+from cspace_bayes.errors import InputError
+from cspace_bayes.models import PARAMETER_NAMES
+from cspace_bayes.problem import Problem
+from cspace_bayes.store import Results, write_file_atomically
+
+__all__ = ["load_truth", "report_html", "write_report"]
+
+STATUS_COLOUR = {
+    "ok": "#1a7f37",
+    "needs_more_demonstration": "#b35900",
+    "not_converged": "#c62828",
+}
+VARIABLES = ("y", "z", "theta", "delta")
+#: Display unit per configuration variable: name and factor from the internal unit.
+DISPLAY = {"y": ("mm", 1e3), "z": ("mm", 1e3), "theta": ("°", 180 / math.pi), "delta": ("mm", 1e3)}
+#: The sweep of a residual figure reaches this share of the demonstrated span (or of
+#: the advice's smallest span, :data:`cspace_bayes.advice.MIN_SPAN`, whichever is
+#: larger) beyond each end of the data.
+SWEEP_BEYOND = 1.0
+BAND_DRAWS = 200
+FIGSIZE = {"pair": (7.0, 5.0), "rank": (10.0, 2.2), "trace": (10.0, 4.0)}
+SCATTER_POINTS = 1500
+
+
+def load_truth(path, constraints) -> pd.DataFrame:
+    """Read a ``truth.csv`` (``constraint, b, c, d, e, f``) for the constraints fitted.
+
+    Returns the table indexed by constraint. Raises :class:`InputError` naming the
+    file when a column is missing, a value is not a number, or a fitted constraint
+    has no row.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such truth file; give a CSV with columns constraint, b..f")
+    table = pd.read_csv(path, dtype={"constraint": str})
+    missing = [c for c in ("constraint", *PARAMETER_NAMES) if c not in table.columns]
+    if missing:
+        raise InputError(
+            f"{path}: column(s) {', '.join(missing)} missing; a truth file has the columns "
+            "constraint, b, c, d, e, f (as written by cspace-bayes simulate)"
+        )
+    values = table[list(PARAMETER_NAMES)].apply(pd.to_numeric, errors="coerce")
+    bad = values.isna().any(axis=1)
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0])
+        raise InputError(
+            f"{path}: data row {row + 1} (line {row + 2}): a value of b..f is not a number; "
+            "write every parameter as a number"
+        )
+    values.index = table["constraint"]
+    absent = [name for name in constraints if name not in values.index]
+    if absent:
+        raise InputError(
+            f"{path}: no row for constraint(s) {', '.join(absent)}; add them or leave out --truth"
+        )
+    return values
+
+
+def _png(fig) -> str:
+    """The figure as an ``<img>`` with an embedded PNG; closes the figure (pyplot's too)."""
+    import matplotlib.pyplot as plt
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    data = base64.b64encode(buffer.getvalue()).decode("ascii")
+    return f'<img alt="figure" src="data:image/png;base64,{data}">'
+
+
+def _estimates(summary: pd.DataFrame, column: str, constraints) -> np.ndarray:
+    table = summary.pivot(index="constraint", columns="parameter", values=column)
+    return table.reindex(index=list(constraints), columns=list(PARAMETER_NAMES)).to_numpy()
+
+
+def _phi_grid(model, q, params):
+    """φ for every (params row, q row): shape (len(params), len(q))."""
+    import jax
+    import jax.numpy as jnp
+
+    over_q = jax.vmap(model.phi, (0, None))
+    return np.asarray(jax.vmap(over_q, (None, 0))(jnp.asarray(q), jnp.asarray(params)))
+
+
+def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None):
+    """Residuals of constraint ``m``'s data set on its estimated surface, per variable.
+
+    Parameters
+    ----------
+    problem : Problem
+    m : int
+        Index into ``problem.constraints``.
+    estimate : array_like, shape (5,)
+        The constraint's ``(b, c, d, e, f)``.
+    draws : array_like, shape (S, 5), optional
+        Posterior draws of the same; with them each panel shows the 90 % band of
+        φ(q; draw) − φ(q; estimate) along a sweep of the variable, the other
+        variables held at the data sample nearest the data's mean.
+    truth : array_like, shape (5,), optional
+        The true parameters: their offset φ(q; truth) − φ(q; estimate) along the
+        same sweep is drawn as a dashed line.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    model = problem.models[m]
+    q = problem.q[problem.data_set(m)]
+    estimate = np.asarray(estimate, dtype=np.float64)
+    residual = _phi_grid(model, q, estimate[None])[0]
+    used = [0, 1, 2, 3] if model.uses_head else [0, 1, 2]  # δ moves only the head
+    scale = problem.noise_sd
+    centre = q[np.argmin((((q - q.mean(axis=0)) / scale) ** 2).sum(axis=1))]
+    shown = np.random.default_rng(0).permutation(len(q))[:SCATTER_POINTS]
+    fig = Figure(figsize=(3.2 * len(used), 2.6))
+    axes = fig.subplots(1, len(used), sharey=True)
+    for ax, j in zip(np.atleast_1d(axes), used, strict=True):
+        name = VARIABLES[j]
+        unit, factor = DISPLAY[name]
+        lo, hi = q[:, j].min(), q[:, j].max()
+        span = max(hi - lo, MIN_SPAN[name])
+        ax.axvspan(lo * factor, hi * factor, color="#d8e6f3", zorder=0, label="data range")
+        sweep = np.linspace(lo - SWEEP_BEYOND * span, hi + SWEEP_BEYOND * span, 121)
+        if name == "theta":
+            sweep = np.clip(sweep, -math.pi / 2, math.pi / 2)
+        qs = np.tile(centre, (len(sweep), 1))
+        qs[:, j] = sweep
+        if draws is not None:
+            offset = _phi_grid(model, qs, np.asarray(draws)) - _phi_grid(model, qs, estimate[None])
+            band = np.quantile(offset, [0.05, 0.95], axis=0) * 1e3
+            ax.fill_between(
+                sweep * factor,
+                band[0],
+                band[1],
+                color="#f4a261",
+                alpha=0.5,
+                lw=0,
+                label="posterior 90 % band",
+            )
+        if truth is not None:
+            true_offset = (
+                _phi_grid(model, qs, np.asarray(truth)[None])[0]
+                - _phi_grid(model, qs, estimate[None])[0]
+            )
+            ax.plot(sweep * factor, true_offset * 1e3, "--", color="#c62828", lw=1, label="truth")
+        ax.scatter(
+            q[shown, j] * factor,
+            residual[shown] * 1e3,
+            s=3,
+            color="#1d3557",
+            alpha=0.5,
+            lw=0,
+            label="data",
+        )
+        ax.axhline(0.0, color="black", lw=0.6)
+        ax.set_xlabel(f"{name} ({unit})")
+    np.atleast_1d(axes)[0].set_ylabel("φ (mm)")
+    np.atleast_1d(axes)[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{problem.constraints[m]}: data on the estimated C-surface", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _arviz_figure(kind: str, posterior, name: str):
+    """An arviz-plots figure of constraint ``name``: ``pair``, ``rank`` or ``trace``."""
+    import arviz_plots as azp
+
+    coords = {"constraint": name}
+    with warnings.catch_warnings():
+        # arviz-plots 1.3 calls xarray's deprecated Dataset.to_array inside plot_rank.
+        warnings.filterwarnings(
+            "ignore", message=".*to_array is deprecated", category=FutureWarning
+        )
+        if kind == "pair":
+            plot = azp.plot_pair(
+                posterior,
+                var_names=["b", "c", "d"],
+                coords=coords,
+                backend="matplotlib",
+                visuals={"divergence": False},
+            )
+        elif kind == "rank":
+            plot = azp.plot_rank(
+                posterior, var_names=list(PARAMETER_NAMES), coords=coords, backend="matplotlib"
+            )
+        else:
+            plot = azp.plot_trace(
+                posterior, var_names=list(PARAMETER_NAMES), coords=coords, backend="matplotlib"
+            )
+    fig = plot.get_viz("figure")
+    fig.set_size_inches(*FIGSIZE[kind])
+    fig.suptitle(f"{name}: {kind} plot", fontsize=10)
+    return fig
+
+
+def _cell(value, sd, lo, hi, true) -> str:
+    if not np.isfinite(value):
+        return ""
+    parts = [f"<b>{value:.4f}</b>"]
+    if np.isfinite(sd):
+        parts.append(f"± {sd:.4f}")
+    if np.isfinite(lo) and np.isfinite(hi):
+        parts.append(f'<span class="ci">[{lo:.4f}, {hi:.4f}]</span>')
+    if true is not None:
+        inside = not (np.isfinite(lo) and np.isfinite(hi)) or lo <= true <= hi
+        css = "true" if inside else "true miss"
+        parts.append(f'<span class="{css}">true {true:.4f}</span>')
+    return "<br>".join(parts)
+
+
+def _badge(status: str) -> str:
+    colour = STATUS_COLOUR.get(status, "#555")
+    return f'<span class="badge" style="background:{colour}">{html.escape(status)}</span>'
+
+
+def _table_one(results: Results, problem: Problem, truth) -> str:
+    names = problem.constraints
+    est = _estimates(results.summary, "mean", names)
+    sd = _estimates(results.summary, "sd", names)
+    lo = _estimates(results.summary, "q05", names)
+    hi = _estimates(results.summary, "q95", names)
+    status = results.flags.set_index("constraint")["status"]
+    head = "".join(f"<th>{p}</th>" for p in PARAMETER_NAMES)
+    rows = []
+    for m, name in enumerate(names):
+        true = [None] * 5 if truth is None else truth.loc[name].to_numpy()
+        cells = "".join(
+            f"<td>{_cell(est[m, k], sd[m, k], lo[m, k], hi[m, k], true[k])}</td>" for k in range(5)
+        )
+        states = ", ".join(problem.states_of(m))
+        n = len(problem.data_set(m))
+        rows.append(
+            f'<tr><td><a href="#c-{html.escape(name)}">{html.escape(name)}</a></td>'
+            f"<td>{_badge(status.get(name, ''))}</td>{cells}"
+            f"<td>{html.escape(states)}<br><span class='ci'>{n} samples</span></td></tr>"
+        )
+    return (
+        "<table class='t1'><thead><tr><th>constraint</th><th>status</th>"
+        f"{head}<th>states in data set</th></tr></thead><tbody>{''.join(rows)}</tbody></table>"
+    )
+
+
+def _flags_section(flags: pd.DataFrame) -> str:
+    items = []
+    for _, row in flags.iterrows():
+        reasons = "".join(f"<li>{html.escape(r)}</li>" for r in str(row.reasons).split("; ") if r)
+        advice = (
+            f"<p class='advice'><b>What to demonstrate:</b> {html.escape(str(row.advice))}</p>"
+            if row.advice
+            else ""
+        )
+        items.append(
+            f"<div class='flag'><h3>{html.escape(row.constraint)} {_badge(row.status)}</h3>"
+            f"<ul>{reasons}</ul>{advice}</div>"
+        )
+    return "".join(items)
+
+
+def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None = None) -> str:
+    """The report page of a fit.
+
+    Parameters
+    ----------
+    results : Results
+        A results folder as read by :func:`cspace_bayes.store.load_results`.
+    problem : Problem
+        The task and demonstrations that were fitted.
+    truth : pandas.DataFrame, optional
+        True ``b..f`` indexed by constraint (:func:`load_truth`), shown beside the
+        estimates.
+
+    Returns
+    -------
+    str
+        A complete HTML document with no external resources.
+    """
+    from cspace_bayes.denoise import posterior_draws
+
+    names = problem.constraints
+    missing = [n for n in names if n not in set(results.summary["constraint"])]
+    if missing:
+        raise InputError(
+            f"the results have no estimate of {', '.join(missing)}, which the data hold; "
+            "report the data the results were fitted to"
+        )
+    flags = results.flags.set_index("constraint")
+    method = str(results.summary["method"].iloc[0])
+    est = _estimates(results.summary, "mean", names)
+    draws = None
+    if results.posterior is not None:
+        post_names, all_draws = posterior_draws(results.posterior, BAND_DRAWS)
+        draws = all_draws[:, [post_names.index(n) for n in names]]
+
+    figures = []
+    for m, name in enumerate(names):
+        status = flags.loc[name, "status"]
+        band = None if draws is None else draws[:, m]
+        true = None if truth is None else truth.loc[name].to_numpy()
+        parts = [_png(residual_figure(problem, m, est[m], band, true))]
+        if results.posterior is not None and status == "needs_more_demonstration":
+            parts.append(_png(_arviz_figure("pair", results.posterior, name)))
+        if results.posterior is not None and status == "not_converged":
+            parts.append(_png(_arviz_figure("rank", results.posterior, name)))
+            parts.append(_png(_arviz_figure("trace", results.posterior, name)))
+        figures.append(
+            f"<section id='c-{html.escape(name)}'><h3>{html.escape(name)} {_badge(status)}</h3>"
+            + "".join(parts)
+            + "</section>"
+        )
+
+    counts = flags["status"].value_counts()
+    overview = ", ".join(
+        f"{counts.get(s, 0)} {s}" for s in ("ok", "needs_more_demonstration", "not_converged")
+    )
+    run = ""
+    if results.posterior is not None:
+        attrs = dict(results.posterior["posterior"].attrs)
+        run = ", ".join(f"{k} {attrs[k]}" for k in ("mode", "approximation") if k in attrs)
+        if "sample_stats" in results.posterior.children:
+            stats = results.posterior["sample_stats"]
+            if "diverging" in stats:
+                run += f"; {int(stats['diverging'].sum())} divergent transitions"
+    truth_note = (
+        "True values from the truth file are shown under each estimate, in red when "
+        "outside the 90 % interval."
+        if truth is not None
+        else "No truth file was given (cspace-bayes report --truth FILE adds one)."
+    )
+    task = results.task
+    when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<title>cspace_bayes report: {html.escape(task.name)}</title>
+<style>{_CSS}</style></head><body>
+<h1>C-space estimates: {html.escape(task.name)}</h1>
+<p class="meta">method {html.escape(method)}{"; " + html.escape(run) if run else ""};
+{len(problem.q)} samples in {len(set(problem.demos.demo))} demonstrations;
+tolerances {task.tolerance_length * 1e3:g} mm and {math.degrees(task.tolerance_angle):g}°;
+written {when}.</p>
+<p class="overview"><b>{len(names)} constraints:</b> {html.escape(overview)}.</p>
+<h2>Estimates (in the form of the paper's Table 1)</h2>
+<p class="note">Lengths in metres. Each cell: estimate, ± standard deviation, 90 % interval.
+{truth_note}</p>
+{_table_one(results, problem, truth)}
+<h2>Flags and what to demonstrate next</h2>
+{_flags_section(results.flags)}
+<h2>Each constraint's data on its surface</h2>
+<p class="note">Residual φ of every sample of the constraint's data set at the estimate
+(dots), against each configuration variable; the demonstrated range is shaded blue.
+The orange band is the posterior's 90 % band of the surface's offset along a sweep of that
+variable (other variables at the data sample nearest the data's mean): narrow where the
+demonstrations pin the surface, widening where they do not. With a truth file, the dashed
+red line is the true surface's offset. Constraints that need more
+demonstration also show a pair plot of (b, c, d); those that did not converge show rank
+and trace plots.</p>
+{"".join(figures)}
+</body></html>
+"""
+
+
+def write_report(results: Results, problem: Problem, out, truth=None) -> Path:
+    """Write :func:`report_html` to ``out`` atomically; returns the path."""
+    page = report_html(results, problem, truth)
+    return write_file_atomically(out, lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
+
+
+_CSS = """
+body { font-family: system-ui, sans-serif; margin: 2em; color: #222; max-width: 1400px; }
+h1 { font-size: 1.5em; } h2 { margin-top: 1.6em; border-bottom: 1px solid #ccc; }
+.meta, .note { color: #555; font-size: 0.9em; }
+table.t1 { border-collapse: collapse; font-size: 0.82em; }
+table.t1 th, table.t1 td { border: 1px solid #ccc; padding: 4px 6px; vertical-align: top; }
+table.t1 th { background: #f2f2f2; }
+.ci { color: #666; } .true { color: #1a5fb4; } .miss { color: #c62828; font-weight: bold; }
+.badge { white-space: nowrap; color: white; border-radius: 3px; padding: 1px 6px;
+  font-size: 0.8em; }
+.flag { margin-bottom: 0.8em; } .flag h3 { margin-bottom: 0.2em; font-size: 1em; }
+.flag ul { margin: 0.2em 0; font-size: 0.9em; }
+.advice { background: #fff4e5; padding: 4px 8px; font-size: 0.9em; }
+section img { max-width: 100%; display: block; margin: 0.4em 0; }
+"""
