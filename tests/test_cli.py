@@ -1,6 +1,7 @@
 """The command line end to end: files of SPEC §3, one clear error, nothing half-written."""
 
 import io
+import os
 import shutil
 import subprocess
 import sys
@@ -103,6 +104,11 @@ def test_existing_results_are_replaced_only_when_complete(simulated, tmp_path, m
     monkeypatch.undo()
     main(tls_fit(simulated, out))
     assert not (out / "old.txt").exists() and (out / "summary.csv").exists()
+    # The temporary folder and files were private; what lands has the usual modes.
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~umask
+    assert (out / "report.html").stat().st_mode & 0o777 == 0o666 & ~umask
 
 
 def test_console_script_runs(simulated, tmp_path):

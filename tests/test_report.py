@@ -49,7 +49,7 @@ def test_report_has_table_one_with_truth_flags_advice_and_figures(spindle_report
     # Estimate, sd, interval and the true value of every parameter (50 cells).
     assert table.count("<br>± ") == 50 and table.count(">true ") == 50
     b10 = result.summary().query("constraint == 'b-10' and parameter == 'b'").iloc[0]
-    assert f"<b>{b10['mean']:.4f}</b><br>± {b10['sd']:.4f}" in table
+    assert f"<b>{b10['mean']:.4f}</b><br>± {b10['sd']:.2g}" in table
     # A truth outside the 90 % interval is marked; inside is not.
     truth = spindle.truth.set_index("constraint")
     summary = result.summary()

@@ -234,7 +234,7 @@ def _cell(value, sd, lo, hi, true) -> str:
         return ""
     parts = [f"<b>{value:.4f}</b>"]
     if np.isfinite(sd):
-        parts.append(f"± {sd:.4f}")
+        parts.append(f"± {sd:.2g}")
     if np.isfinite(lo) and np.isfinite(hi):
         parts.append(f'<span class="ci">[{lo:.4f}, {hi:.4f}]</span>')
     if true is not None:
@@ -375,7 +375,8 @@ tolerances {task.tolerance_length * 1e3:g} mm and {math.degrees(task.tolerance_a
 written {when}.</p>
 <p class="overview"><b>{len(names)} constraints:</b> {html.escape(overview)}.</p>
 <h2>Estimates (in the form of the paper's Table 1)</h2>
-<p class="note">Lengths in metres. Each cell: estimate, ± standard deviation, 90 % interval.
+<p class="note">Lengths in metres. Each cell: estimate, ± standard deviation (two
+significant digits), 90 % interval.
 {truth_note}</p>
 {_table_one(results, problem, truth)}
 <h2>Flags and what to demonstrate next</h2>

@@ -36,6 +36,12 @@ __all__ = [
 ]
 
 
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
 def write_folder_atomically(out, write) -> Path:
     """Call ``write(tmp_folder)``, then move the folder to ``out``, replacing it.
 
@@ -46,6 +52,7 @@ def write_folder_atomically(out, write) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         write(tmp)
+        tmp.chmod(0o777 & ~_umask())  # mkdtemp makes the folder private; give it a usual mode
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
             old.rmdir()
@@ -69,9 +76,7 @@ def write_file_atomically(out, write) -> Path:
     tmp = Path(name)
     try:
         write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        tmp.chmod(0o666 & ~umask)  # mkstemp makes the file private; give it a usual mode
+        tmp.chmod(0o666 & ~_umask())  # mkstemp makes the file private; give it a usual mode
         tmp.replace(out)
     except BaseException:
         tmp.unlink(missing_ok=True)
