@@ -1,17 +1,20 @@
 """Accuracy of the posterior against the KCR bound and the paper's TLS, on the simulated task.
 
 Run: .venv/bin/python benchmarks/posterior_accuracy.py [--seeds 20] [--method map|nuts]
-    [--mode joint|independent] [--chains 4 --draws 1000 --warmup 1000]
+    [--mode joint|independent] [--chains 4 --draws 1000 --warmup 1000 --max-tree-depth 10]
+    [--save rows.csv]  (rows written after every seed; --from-csv rows.csv prints them)
 
 For each noise seed (one set of true paths): fit, compare with truth.csv. Prints per
 constraint: RMSE of the estimate (b, c, d in mm; the normal angle in degrees) beside
 the KCR sd at the truth and TLS's RMSE; the share of 90 % intervals covering the
-truth; the mean wall time per fit (compilation included).
+truth; the mean wall time per fit (compilation included); for nuts also the median
+over seeds of the largest R-hat and of the smallest bulk ESS of (b, c, d, e, f), of
+that ESS per second of the whole fit, and of the divergent transitions per fit.
 """
 
 import argparse
 import math
-import os
+import sys
 import time
 
 import numpy as np
@@ -26,8 +29,10 @@ def main():
     parser.add_argument("--chains", type=int, default=4)
     parser.add_argument("--draws", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=1000)
+    parser.add_argument("--max-tree-depth", type=int, default=10)
+    parser.add_argument("--save", help="CSV to write the per-seed rows to, after every seed")
+    parser.add_argument("--from-csv", help="print the table of rows saved by --save; no fitting")
     args = parser.parse_args()
-    os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={args.chains}")
 
     from cspace_bayes import build_problem, fit_tls
     from cspace_bayes.data import demonstrations_from_frame
@@ -38,14 +43,19 @@ def main():
     from cspace_bayes.simulate import measure, true_paths
 
     paths = true_paths()
-    rows, seconds, bound = [], [], None
+    sim = measure(paths, 0)
+    problem = build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
+    truth = sim.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
+    layout = make_layout(problem, args.mode)
+    bound = kcr_bound(layout, initial_flat(layout, truth, 1.0), 1.0)
+    if args.from_csv:
+        print_table(pd.read_csv(args.from_csv), bound, args)
+        return
+    rows = []
     for seed in range(args.seeds):
         sim = measure(paths, seed)
         problem = build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
         truth = sim.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
-        if bound is None:
-            layout = make_layout(problem, args.mode)
-            bound = kcr_bound(layout, initial_flat(layout, truth, 1.0), 1.0)
         start = time.perf_counter()
         result = fit(
             problem,
@@ -55,33 +65,56 @@ def main():
             chains=args.chains,
             draws=args.draws,
             warmup=args.warmup,
+            max_tree_depth=args.max_tree_depth,
         )
-        seconds.append(time.perf_counter() - start)
+        seconds = time.perf_counter() - start
+        divergent = (
+            int(result.posterior["sample_stats"]["diverging"].sum()) if args.method == "nuts" else 0
+        )
         tls = fit_tls(problem)
         summary = result.summary()
         for k, name in enumerate(problem.constraints):
             est, tru, base = result.params[k], truth[k], tls.params[k]
             sub = summary[summary.constraint == name].set_index("parameter")
-            row = {"constraint": name, "seed": seed}
+            row = {"constraint": name, "seed": seed, "seconds": seconds, "divergent": divergent}
             for j, p in enumerate("bcd"):
                 row[p] = est[j] - tru[j]
                 row[f"tls_{p}"] = base[j] - tru[j]
                 row[f"cover_{p}"] = sub.loc[p, "q05"] <= tru[j] <= sub.loc[p, "q95"]
             angle = math.atan2(est[4], est[3]) - math.atan2(tru[4], tru[3])
             row["angle"] = math.degrees(math.remainder(angle, 2 * math.pi))
+            row["r_hat"] = sub["r_hat"].max()
+            row["ess_bulk"] = sub["ess_bulk"].min()
             rows.append(row)
-    errors = pd.DataFrame(rows)
+        print(f"seed {seed}: {seconds:.1f} s, {divergent} divergent", file=sys.stderr, flush=True)
+        if args.save:
+            pd.DataFrame(rows).to_csv(args.save, index=False)
+    print_table(pd.DataFrame(rows), bound, args)
+
+
+def print_table(errors, bound, args):
     by = errors.groupby("constraint", sort=False)
+    seeds = errors.seed.nunique()
+    seconds = errors.groupby("seed").seconds.first()
     print(
-        f"{args.method} ({args.mode}) over {args.seeds} seeds; mean {np.mean(seconds):.1f} s per "
+        f"{args.method} ({args.mode}) over {seeds} seeds; mean {seconds.mean():.1f} s per "
         "fit (compilation included)"
     )
+    if args.method == "nuts":
+        divergent = errors.groupby("seed").divergent.first()
+        print(
+            f"{args.chains} chains x ({args.warmup} warm-up + {args.draws} draws), max tree depth "
+            f"{args.max_tree_depth}; divergent transitions per fit: median {divergent.median():.0f}"
+            f", max {divergent.max()}"
+        )
     print()
+    nuts = args.method == "nuts"
+    extra = " R-hat max | ESS bulk min | ESS/s |" if nuts else ""
     print(
         "| constraint | RMSE b / KCR / TLS (mm) | RMSE c / KCR / TLS (mm) | "
-        "RMSE d / KCR / TLS (mm) | RMSE angle / KCR (°) | 90 % coverage b, c, d |"
+        f"RMSE d / KCR / TLS (mm) | RMSE angle / KCR (°) | 90 % coverage b, c, d |{extra}"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|" + ("---|---|---|" if nuts else ""))
     for k, (name, g) in enumerate(by):
         cells = []
         for j, p in enumerate("bcd"):
@@ -89,7 +122,10 @@ def main():
             tls = 1e3 * np.sqrt(np.mean(g[f"tls_{p}"] ** 2))
             cells.append(f"{rmse:.2f} / {1e3 * bound.sd[k, j]:.2f} / {tls:.0f}")
         angle = f"{np.sqrt(np.mean(g['angle'] ** 2)):.3f} / {math.degrees(bound.angle_sd[k]):.3f}"
-        cover = ", ".join(f"{100 * g[f'cover_{p}'].mean():.0f}%" for p in "bcd")
+        cover = ", ".join(f"{100 * g[f'cover_{p}'].astype(bool).mean():.0f}%" for p in "bcd")
+        if nuts:
+            per_second = (g.ess_bulk / g.seconds).median()
+            cover += f" | {g.r_hat.median():.3f} | {g.ess_bulk.median():.0f} | {per_second:.2f}"
         print(f"| {name} | {' | '.join(cells)} | {angle} | {cover} |")
 
 
