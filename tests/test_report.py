@@ -173,3 +173,11 @@ def test_write_report_replaces_the_file_whole(tmp_path):
     write_report(Results.from_fit(result), result.problem, out)
     assert out.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
     assert [p.name for p in tmp_path.iterdir()] == ["report.html"]
+
+
+def test_results_without_an_estimate_of_a_fitted_constraint_are_refused():
+    result = fit(small_data(3), "tls")
+    results = Results.from_fit(result)
+    partial = results._replace(summary=results.summary[results.summary.constraint != "b-10"])
+    with pytest.raises(InputError, match="the results have no estimate of b-10, which the data"):
+        report_html(partial, result.problem)
