@@ -161,8 +161,9 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None):
             sweep = np.clip(sweep, -math.pi / 2, math.pi / 2)
         qs = np.tile(centre, (len(sweep), 1))
         qs[:, j] = sweep
+        at_estimate = _phi_grid(model, qs, estimate[None])[0]
         if draws is not None:
-            offset = _phi_grid(model, qs, np.asarray(draws)) - _phi_grid(model, qs, estimate[None])
+            offset = _phi_grid(model, qs, np.asarray(draws)) - at_estimate
             band = np.quantile(offset, [0.05, 0.95], axis=0) * 1e3
             ax.fill_between(
                 sweep * factor,
@@ -174,10 +175,7 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None):
                 label="posterior 90 % band",
             )
         if truth is not None:
-            true_offset = (
-                _phi_grid(model, qs, np.asarray(truth)[None])[0]
-                - _phi_grid(model, qs, estimate[None])[0]
-            )
+            true_offset = _phi_grid(model, qs, np.asarray(truth)[None])[0] - at_estimate
             ax.plot(sweep * factor, true_offset * 1e3, "--", color="#c62828", lw=1, label="truth")
         ax.scatter(
             q[shown, j] * factor,
