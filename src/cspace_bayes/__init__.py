@@ -4,10 +4,15 @@ Constraint models are JAX functions of a configuration ``q = (y, z, theta, delta
 and parameters ``params = (b, c, d, e, f)``; the paper's total least squares is
 the baseline, and an errors-in-variables posterior (numpyro) the main method.
 All arithmetic is float64: importing the package turns on ``jax_enable_x64``.
+Importing it before JAX starts also keeps XLA's YNNPACK fusions on the CPU to
+matrix products, where they are fast in float64 (:mod:`cspace_bayes.xla_flags`).
 """
 
 import jax
 
+from cspace_bayes.xla_flags import tune_cpu
+
+tune_cpu()
 jax.config.update("jax_enable_x64", True)
 
 from cspace_bayes.data import Demonstrations, load_demonstrations  # noqa: E402

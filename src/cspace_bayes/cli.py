@@ -22,6 +22,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from cspace_bayes.xla_flags import add_xla_flag
+
 __all__ = ["main"]
 
 
@@ -246,9 +248,8 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "fit" and args.method == "nuts" and args.chain_method == "parallel":
         # numpyro runs chains in parallel only if told before JAX starts.
-        os.environ.setdefault(
-            "XLA_FLAGS",
-            f"--xla_force_host_platform_device_count={min(args.chains, os.cpu_count() or 1)}",
+        add_xla_flag(
+            "--xla_force_host_platform_device_count", str(min(args.chains, os.cpu_count() or 1))
         )
     from cspace_bayes.errors import InputError
 

@@ -21,10 +21,10 @@ the posterior mode is sought from.
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
+
+from cspace_bayes.rows import jacobian_in_q, map_rows
 
 __all__ = ["fns_params", "taubin_beta"]
 
@@ -33,10 +33,10 @@ FNS_ITERATIONS = 30
 
 
 def _moments(model, q, noise_sd):
-    xi = jax.vmap(model.linear_form.xi)(jnp.asarray(q))
-    jac = jax.vmap(jax.jacfwd(model.linear_form.xi))(jnp.asarray(q))  # (n, k, 4)
-    b = jnp.einsum("nki,i,nli->nkl", jac, jnp.asarray(noise_sd) ** 2, jac)
-    return np.asarray(xi), np.asarray(b)
+    xi = map_rows(model.linear_form.xi, q)
+    jac = map_rows(jacobian_in_q(model.linear_form.xi), q)  # (n, k, 4)
+    b = np.einsum("nki,i,nli->nkl", jac, np.asarray(noise_sd, dtype=np.float64) ** 2, jac)
+    return xi, b
 
 
 def taubin_beta(xi: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.problem import Problem
+from cspace_bayes.rows import jacobian_in_q, map_rows
 from cspace_bayes.task import Feature
 
 __all__ = [
@@ -188,6 +189,12 @@ def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Lay
 
 def _batches(groups, models) -> tuple[Batch, ...]:
     """Precompute the linear-form moments, samples of equal ``k`` side by side."""
+    # ξ and ∂ξ/∂q of every model over all samples at once: one compilation per model.
+    start = np.cumsum([0] + [len(g.q) for g in groups])
+    where = {id(g): slice(a, b) for g, a, b in zip(groups, start[:-1], start[1:], strict=True)}
+    every_q = np.concatenate([g.q for g in groups]) if groups else np.zeros((0, 4))
+    forms = {m.linear_form.xi for m in models}
+    moments = {xi: (map_rows(xi, every_q), map_rows(jacobian_in_q(xi), every_q)) for xi in forms}
     out = []
     for k in sorted({len(g.constraints) for g in groups}):
         members = sorted(
@@ -201,11 +208,10 @@ def _batches(groups, models) -> tuple[Batch, ...]:
                 runs.append([g.constraints, len(g.q)])
         xi, jac = [[] for _ in range(k)], [[] for _ in range(k)]
         for g in members:
-            q = jnp.asarray(g.q)
             for j, m in enumerate(g.constraints):
-                form = models[m].linear_form
-                xi[j].append(np.asarray(jax.vmap(form.xi)(q)))  # (n, 5)
-                jac[j].append(np.asarray(jax.vmap(jax.jacfwd(form.xi))(q)))  # (n, 5, 4)
+                values, derivatives = moments[models[m].linear_form.xi]
+                xi[j].append(values[where[id(g)]])  # (n, 5)
+                jac[j].append(derivatives[where[id(g)]])  # (n, 5, 4)
         xi = np.stack([np.concatenate(x).T for x in xi])
         jac = np.stack([np.moveaxis(np.concatenate(x), 0, -1) for x in jac])
         out.append(

@@ -10,11 +10,10 @@ errors of zero), the normal angle :math:`\operatorname{atan2}(f, e)` is taken in
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.models import ConstraintModel
+from cspace_bayes.rows import gradient_in_q, map_rows
 
 __all__ = ["APPROACH_WINDOW", "approach_samples", "flip", "orient", "orient_all"]
 
@@ -85,10 +84,8 @@ def orient(
     """
     params = np.asarray(params, dtype=np.float64)
     if len(q_approach):
-        p = jnp.asarray(params)
-        q = jnp.asarray(q_approach)
-        phi = np.asarray(jax.vmap(model.phi, (0, None))(q, p))
-        grad = np.asarray(jax.vmap(jax.grad(model.phi), (0, None))(q, p))
+        phi = map_rows(model.phi, q_approach, params)
+        grad = map_rows(gradient_in_q(model.phi), q_approach, params)
         se = np.sqrt(np.mean(np.sum((grad * noise_sd) ** 2, axis=1)) / len(phi))
         if abs(phi.mean()) > APPROACH_Z * se:
             return (params if phi.mean() > 0 else flip(params)), "approach"

@@ -243,6 +243,9 @@ def _log_density_y(layout: Layout, y, alpha0, length_scale):
     return log_posterior(layout, _flat_from_y(layout, y, alpha0), length_scale) + jacobian
 
 
+# Jitted, so that NUTS traces and batches the density once rather than at every use.
+_log_density_y_jit = jax.jit(_log_density_y, static_argnums=3)
+
 _density_hess = jax.jit(
     jax.hessian(lambda y, layout, alpha0, scale: -_log_density_y(layout, y, alpha0, scale)),
     static_argnums=3,
@@ -259,7 +262,7 @@ def whitened_model(layout: Layout, white: Whitening, length_scale: float):
         "z", dist.ImproperUniform(constraints.real_vector, (), event_shape=(layout.size,))
     )
     y = white.y0 + white.chol @ z
-    numpyro.factor("log_density", _log_density_y(layout, y, white.alpha0, length_scale))
+    numpyro.factor("log_density", _log_density_y_jit(layout, y, white.alpha0, length_scale))
 
 
 def whitening(layout: Layout, mode: Mode, length_scale: float) -> Whitening:

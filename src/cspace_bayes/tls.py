@@ -17,14 +17,13 @@ faithful even where it is poor. ``(b, c, d, e, f)`` are read back from
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.errors import InputError
 from cspace_bayes.orientation import flip, orient_all
 from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
+from cspace_bayes.rows import map_rows
 
 __all__ = ["fit_tls", "tls_params"]
 
@@ -35,7 +34,7 @@ def tls_params(model, q: np.ndarray) -> np.ndarray:
     The sign of ``(b, e, f)`` is as the SVD gives it; see
     :func:`cspace_bayes.orientation.orient`.
     """
-    X = np.asarray(jax.vmap(model.linear_form.xi)(jnp.asarray(q)))
+    X = map_rows(model.linear_form.xi, q)
     _, _, vt = np.linalg.svd(X, full_matrices=False)
     return model.linear_form.params_from_beta(vt[-1])
 
