@@ -33,7 +33,7 @@ def _true_residual(spindle, names):
 
 
 def test_denoised_paths_are_closer_to_the_truth_in_the_constrained_directions(
-    spindle, fitted, denoised
+    spindle, fitted, denoised, spindle_flags
 ):
     demos, _, _, _ = fitted
     _, den = denoised
@@ -42,15 +42,21 @@ def test_denoised_paths_are_closer_to_the_truth_in_the_constrained_directions(
     pooled = table.set_index("state")
     # Measurements are one noise sd off in the constrained directions, by construction.
     assert 0.97 < pooled.loc["all", "measured"] < 1.03
-    # Figures of docs/denoising.md (map fit, seed 0, Laplace draws): 0.21 over every contact
-    # sample, none marked 'far'; the truth within 2 sds for 92.9 % (below the nominal 95 %:
-    # the Laplace approximation of c-13 and this seed's h-3, 1.8 sd off; see the docs).
-    assert pooled.loc["all", "denoised"] < 0.25
-    assert pooled.loc["unmarked", "denoised"] <= 0.25
-    assert pooled.loc["all", "within_2sd"] >= 0.9
-    # Where the surfaces are well determined, denoising removes nearly all of the noise.
-    for label in ("8", "21", "27", "55"):
+    # Where the surfaces are well determined, denoising removes nearly all of the noise
+    # (0.03-0.08 measured, docs/denoising.md).
+    for label in ("8", "21", "24", "27", "55"):
         assert pooled.loc[label, "denoised"] < 0.1
+    # Over every sample not marked far, most of it. Measured 0.21, 0.27 and 0.16 (map fit,
+    # seed 0) with main at three commits whose arithmetic differs only by rounding: the map
+    # mode of the constraints the data do not determine (g-5; vertex c of c-13 and c-15)
+    # lies where Newton stopped in their long valleys, and that point moves (docs/model.md).
+    assert pooled.loc["unmarked", "denoised"] < 0.35
+    assert pooled.loc["all", "within_2sd"] >= 0.9
+    # Samples marked far (none in this run, 240 in one of those three) may only be in states
+    # holding a constraint that the checks flag; there the measurement is kept.
+    flagged = set(spindle_flags.loc[spindle_flags["status"] != "ok", "constraint"])
+    for _, row in table[(table["far"] > 0) & ~table["state"].isin(["all", "unmarked"])].iterrows():
+        assert flagged & set(row["constraints"].split(", ")), row["state"]
 
 
 def test_free_space_passes_through_and_every_sample_is_kept(spindle, fitted, denoised):

@@ -117,8 +117,21 @@ def _objective(flat, layout: Layout, length_scale: float):
 _residuals_jit = jax.jit(_residuals, static_argnums=2)
 _residuals_jac = jax.jit(jax.jacfwd(_residuals), static_argnums=2)
 _objective_value = jax.jit(_objective, static_argnums=2)
-_objective_grad = jax.jit(jax.grad(_objective), static_argnums=2)
-_objective_hess = jax.jit(jax.hessian(_objective), static_argnums=2)
+
+
+def _gradient_and_hessian(flat, layout: Layout, length_scale: float):
+    """The gradient and the Hessian of the objective from one forward-over-reverse pass
+    (one compilation instead of two)."""
+
+    def gradient_twice(x):
+        g = jax.grad(_objective)(x, layout, length_scale)
+        return g, g
+
+    hessian, gradient = jax.jacfwd(gradient_twice, has_aux=True)(flat)
+    return gradient, hessian
+
+
+_objective_grad_hess = jax.jit(_gradient_and_hessian, static_argnums=2)
 
 
 #: Newton steps after least squares, and the Newton decrement gᵀH⁻¹g/2 (in units
@@ -152,17 +165,15 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     def value(x):
         return _objective_value(x, layout, length_scale)
 
-    def grad(x):
-        return _objective_grad(x, layout, length_scale)
-
-    def hess(x):
-        return _objective_hess(x, layout, length_scale)
+    def grad_hess(x):
+        g, h = _objective_grad_hess(x, layout, length_scale)
+        return np.asarray(g), np.asarray(h)
 
     x = jnp.asarray(result.x)
     f, decrement, steps = float(value(x)), np.inf, 0
     while steps < NEWTON_STEPS:
         steps += 1
-        g, h = np.asarray(grad(x)), np.asarray(hess(x))
+        g, h = grad_hess(x)
         values, vectors = np.linalg.eigh(0.5 * (h + h.T))
         # Where the Hessian is not positive definite, flip and floor its curvature
         # (a saddle-free Newton step), so that every step goes downhill.
@@ -185,7 +196,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     converged = decrement < NEWTON_DECREMENT
     return Mode(
         flat=flat,
-        hessian=np.asarray(hess(x)),
+        hessian=grad_hess(x)[1],
         success=converged,
         message=(
             f"Newton decrement {decrement:.2e} after {steps} Newton steps"
