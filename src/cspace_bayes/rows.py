@@ -2,7 +2,7 @@ r"""Evaluate a function of one configuration over many rows, with few compilatio
 
 ``jax.vmap(fn)(q)`` outside ``jax.jit`` runs op by op, and JAX compiles every
 operation anew for every new number of rows: preparing the simulated spindle
-task (26 groups and data sets of different sizes) spent 20 s compiling that way.
+task (its groups and data sets all differ in size) spent about 18 s compiling so.
 :func:`map_rows` instead compiles ``jit(vmap(fn))`` once per function and per
 size class, padding the rows up to the next power of two (at least 64) by
 repeating the last row, and returns NumPy arrays of the real rows only.
