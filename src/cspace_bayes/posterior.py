@@ -171,9 +171,11 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
 
     x = jnp.asarray(result.x)
     f, decrement, steps = float(value(x)), np.inf, 0
+    hessian = None  # the Hessian at x, while x has not moved since it was computed
     while steps < NEWTON_STEPS:
         steps += 1
         g, h = grad_hess(x)
+        hessian = h
         values, vectors = np.linalg.eigh(0.5 * (h + h.T))
         # Where the Hessian is not positive definite, flip and floor its curvature
         # (a saddle-free Newton step), so that every step goes downhill.
@@ -187,7 +189,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
             candidate = x + t * jnp.asarray(step)
             f_new = float(value(candidate))
             if f_new <= f - 0.25 * t * 2 * decrement:  # Armijo on the decrement
-                x, f = candidate, f_new
+                x, f, hessian = candidate, f_new, None
                 break
             t /= 2
         else:
@@ -196,7 +198,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     converged = decrement < NEWTON_DECREMENT
     return Mode(
         flat=flat,
-        hessian=grad_hess(x)[1],
+        hessian=hessian if hessian is not None else grad_hess(x)[1],
         success=converged,
         message=(
             f"Newton decrement {decrement:.2e} after {steps} Newton steps"
