@@ -81,6 +81,7 @@ def main():
                 row[p] = est[j] - tru[j]
                 row[f"tls_{p}"] = base[j] - tru[j]
                 row[f"cover_{p}"] = sub.loc[p, "q05"] <= tru[j] <= sub.loc[p, "q95"]
+                row[f"sd_{p}"] = sub.loc[p, "sd"]
             angle = math.atan2(est[4], est[3]) - math.atan2(tru[4], tru[3])
             row["angle"] = math.degrees(math.remainder(angle, 2 * math.pi))
             row["r_hat"] = sub["r_hat"].max()
@@ -109,12 +110,15 @@ def print_table(errors, bound, args):
         )
     print()
     nuts = args.method == "nuts"
-    extra = " R-hat max | ESS bulk min | ESS/s |" if nuts else ""
+    with_sd = "sd_b" in errors
+    extra = (" RMS error/sd b, c, d |" if with_sd else "") + (
+        " R-hat max | ESS bulk min | ESS/s |" if nuts else ""
+    )
     print(
         "| constraint | RMSE b / KCR / TLS (mm) | RMSE c / KCR / TLS (mm) | "
         f"RMSE d / KCR / TLS (mm) | RMSE angle / KCR (°) | 90 % coverage b, c, d |{extra}"
     )
-    print("|---|---|---|---|---|---|" + ("---|---|---|" if nuts else ""))
+    print("|---|---|---|---|---|---|" + "---|" * extra.count("|"))
     for k, (name, g) in enumerate(by):
         cells = []
         for j, p in enumerate("bcd"):
@@ -123,6 +127,9 @@ def print_table(errors, bound, args):
             cells.append(f"{rmse:.2f} / {1e3 * bound.sd[k, j]:.2f} / {tls:.0f}")
         angle = f"{np.sqrt(np.mean(g['angle'] ** 2)):.3f} / {math.degrees(bound.angle_sd[k]):.3f}"
         cover = ", ".join(f"{100 * g[f'cover_{p}'].astype(bool).mean():.0f}%" for p in "bcd")
+        if with_sd:
+            z = [np.sqrt(np.mean((g[p] / g[f"sd_{p}"]) ** 2)) for p in "bcd"]
+            cover += " | " + ", ".join(f"{v:.2f}" for v in z)
         if nuts:
             per_second = (g.ess_bulk / g.seconds).median()
             cover += f" | {g.r_hat.median():.3f} | {g.ess_bulk.median():.0f} | {per_second:.2f}"

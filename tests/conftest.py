@@ -20,13 +20,20 @@ def rng():
 
 @pytest.fixture(scope="session")
 def spindle_map(spindle):
-    """The simulated task's demonstrations and a map fit of them (joint mode)."""
+    """The simulated task's demonstrations and a map fit of them (joint mode).
+
+    The fit warns, rightly, that the data do not determine g-5: its only data are
+    the 240 samples of state 29, which it shares with b-10.
+    """
     from cspace_bayes import build_problem
     from cspace_bayes.data import demonstrations_from_frame
+    from cspace_bayes.errors import UndeterminedWarning
     from cspace_bayes.fit import fit
 
     demos = demonstrations_from_frame(spindle.demonstrations, spindle.task)
-    return demos, fit(build_problem(spindle.task, demos), "map")
+    with pytest.warns(UndeterminedWarning, match=r"do not determine g-5:"):
+        result = fit(build_problem(spindle.task, demos), "map")
+    return demos, result
 
 
 @pytest.fixture(scope="session")

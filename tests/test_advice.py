@@ -3,11 +3,13 @@
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
+import pytest
 
 from cspace_bayes import build_problem
 from cspace_bayes.advice import COLUMN, _path_on_surface, advise, data_rate
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.diagnostics import check
+from cspace_bayes.errors import UndeterminedWarning
 from cspace_bayes.fit import fit
 from cspace_bayes.kcr import kcr_bound
 from cspace_bayes.likelihood import make_layout
@@ -85,7 +87,8 @@ def test_following_the_advice_determines_the_constraint(spindle, spindle_map):
         }
     )
     frame = pd.concat([spindle.demonstrations, extra], ignore_index=True)
-    refit = fit(build_problem(task, demonstrations_from_frame(frame, task)), "map")
+    with pytest.warns(UndeterminedWarning, match=r"do not determine g-5:"):  # as before
+        refit = fit(build_problem(task, demonstrations_from_frame(frame, task)), "map")
     flags = check(refit, advise_flagged=False).set_index("constraint")
     assert flags.loc["e-1", "status"] == "ok", flags.loc["e-1", "reasons"]
     before = result.sd[problem.constraints.index("e-1"), :3]

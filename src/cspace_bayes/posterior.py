@@ -29,7 +29,7 @@ import numpyro
 import numpyro.distributions as dist
 from numpyro.distributions import constraints
 from numpyro.infer import MCMC, NUTS
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
 
 from cspace_bayes.likelihood import (
     Layout,
@@ -136,11 +136,48 @@ _objective_grad_hess = jax.jit(_gradient_and_hessian, static_argnums=2)
 
 #: Newton steps after least squares, and the Newton decrement gᵀH⁻¹g/2 (in units
 #: of log density) below which the mode counts as found: the remaining offset is
-#: then about 1e-4 posterior sd. Along the curved valley of a poorly determined
-#: constraint Newton can stall above it; the mode is then reported as not converged
-#: (still a fine start for NUTS).
+#: then about 1e-4 posterior sd. Along the long curved valley of a poorly
+#: determined constraint Newton crawls; a trust region then takes over, for at
+#: most ``TRUST_STEPS`` steps.
 NEWTON_STEPS = 50
+TRUST_STEPS = 2000
 NEWTON_DECREMENT = 1e-9
+
+
+def _saddle_free(hessian, floor: float):
+    """Eigen-decomposition of the Hessian with its curvatures flipped to their
+    absolute values and floored at ``floor``: a positive definite metric."""
+    values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
+    return np.maximum(np.abs(values), floor), vectors
+
+
+def _newton_decrement(gradient, hessian, floor: float) -> float:
+    values, vectors = _saddle_free(hessian, floor)
+    return float(gradient @ (vectors @ ((vectors.T @ gradient) / values))) / 2
+
+
+def _trust_region(value, grad_hess, x, hessian, floor: float):
+    """SciPy's ``trust-exact`` from ``x``, in coordinates scaled by the (saddle-free)
+    ``hessian`` there: ``x = x₀ + C u`` with ``C Cᵀ = H⁻¹``, so that the trust
+    region is an ellipsoid of the posterior's own shape (about 2.5 times faster
+    than in the raw coordinates on the simulated spindle)."""
+    values, vectors = _saddle_free(hessian, floor)
+    scale = vectors / np.sqrt(values)
+    x0 = np.asarray(x)
+
+    def scaled(u):
+        g, h = grad_hess(jnp.asarray(x0 + scale @ u))
+        return scale.T @ g, scale.T @ h @ scale
+
+    result = minimize(
+        lambda u: float(value(jnp.asarray(x0 + scale @ u))),
+        np.zeros_like(x0),
+        jac=lambda u: scaled(u)[0],
+        hess=lambda u: scaled(u)[1],
+        method="trust-exact",
+        options={"gtol": 1e-10, "maxiter": TRUST_STEPS},
+    )
+    return jnp.asarray(x0 + scale @ result.x), float(result.fun), int(result.nit)
 
 
 def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
@@ -148,8 +185,11 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
 
     First SciPy's trust-region least squares on the whitened residuals (robust
     far from the mode: its Gauss–Newton model is positive semi-definite), then
-    damped Newton steps with JAX's exact Hessian, which converge quadratically
-    along the soft, curved directions where least squares crawls.
+    damped saddle-free Newton steps with JAX's exact Hessian, which converge
+    quadratically where the posterior is close to Gaussian. Where Newton has
+    not converged after ``NEWTON_STEPS`` (it crawls along the long curved valley
+    of a constraint the data barely determine), SciPy's ``trust-exact`` follows
+    the valley to the mode; without it the point reached depends on rounding.
     """
     result = least_squares(
         lambda x: np.asarray(_residuals_jit(jnp.asarray(x), layout, length_scale)),
@@ -161,25 +201,31 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
         ftol=1e-10,
         max_nfev=100,
     )
+    floor = 1.0 / length_scale**2  # the prior's precision bounds every curvature used
 
     def value(x):
         return _objective_value(x, layout, length_scale)
 
+    memory = {}
+
     def grad_hess(x):
-        g, h = _objective_grad_hess(x, layout, length_scale)
-        return np.asarray(g), np.asarray(h)
+        # One entry of memory: the trust region asks for the gradient and the
+        # Hessian of the same point one after the other.
+        key = np.asarray(x).tobytes()
+        if key not in memory:
+            g, h = _objective_grad_hess(x, layout, length_scale)
+            memory.clear()
+            memory[key] = np.asarray(g), np.asarray(h)
+        return memory[key]
 
     x = jnp.asarray(result.x)
     f, decrement, steps = float(value(x)), np.inf, 0
-    hessian = None  # the Hessian at x, while x has not moved since it was computed
     while steps < NEWTON_STEPS:
         steps += 1
         g, h = grad_hess(x)
-        hessian = h
-        values, vectors = np.linalg.eigh(0.5 * (h + h.T))
         # Where the Hessian is not positive definite, flip and floor its curvature
         # (a saddle-free Newton step), so that every step goes downhill.
-        values = np.maximum(np.abs(values), 1.0 / length_scale**2)
+        values, vectors = _saddle_free(h, floor)
         step = -(vectors @ ((vectors.T @ g) / values))
         decrement = float(-(g @ step)) / 2
         if decrement < NEWTON_DECREMENT:
@@ -189,22 +235,27 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
             candidate = x + t * jnp.asarray(step)
             f_new = float(value(candidate))
             if f_new <= f - 0.25 * t * 2 * decrement:  # Armijo on the decrement
-                x, f, hessian = candidate, f_new, None
+                x, f = candidate, f_new
                 break
             t /= 2
         else:
             break
-    flat = np.asarray(x)
+    message = f"Newton decrement {decrement:.2e} after {steps} Newton steps"
+    evaluations = int(result.nfev) + steps
+    if decrement >= NEWTON_DECREMENT:
+        candidate, f_new, trust_steps = _trust_region(value, grad_hess, x, grad_hess(x)[1], floor)
+        evaluations += trust_steps
+        if f_new <= f:
+            x, f = candidate, f_new
+            decrement = _newton_decrement(*grad_hess(x), floor)
+            message += f", then {trust_steps} trust-region steps: decrement {decrement:.2e}"
     converged = decrement < NEWTON_DECREMENT
     return Mode(
-        flat=flat,
-        hessian=hessian if hessian is not None else grad_hess(x)[1],
+        flat=np.asarray(x),
+        hessian=grad_hess(x)[1],
         success=converged,
-        message=(
-            f"Newton decrement {decrement:.2e} after {steps} Newton steps"
-            + ("" if converged else f" (not below {NEWTON_DECREMENT:.0e})")
-        ),
-        evaluations=int(result.nfev) + steps,
+        message=message + ("" if converged else f" (not below {NEWTON_DECREMENT:.0e})"),
+        evaluations=evaluations,
     )
 
 
