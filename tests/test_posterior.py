@@ -123,6 +123,16 @@ def test_map_is_near_the_truth_with_honest_laplace_sd(mode):
         np.testing.assert_allclose(result.sd[:, :3], bound.sd[:, :3], rtol=0.1)
 
 
+def test_the_mode_is_found_along_the_valley_of_a_barely_determined_constraint(spindle_map):
+    # On the simulated spindle Newton crawls along g-5's long curved valley (decrement
+    # about 1e-2 after its 50 steps; where it stopped moved with rounding). The trust
+    # region then reaches the mode: decrement under 1e-9, Hessian positive definite.
+    _, result = spindle_map
+    assert "trust-region" in result.mode.message
+    assert result.mode.success, result.mode.message
+    assert np.linalg.eigvalsh(result.mode.hessian).min() > 0
+
+
 def test_nuts_posterior_is_an_arviz_datatree(tmp_path):
     problem = small_data(2)
     result = fit(problem, "nuts", chains=2, draws=300, warmup=300, seed=5)
