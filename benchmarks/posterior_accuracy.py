@@ -77,6 +77,7 @@ def main():
             est, tru, base = result.params[k], truth[k], tls.params[k]
             sub = summary[summary.constraint == name].set_index("parameter")
             row = {"constraint": name, "seed": seed, "seconds": seconds, "divergent": divergent}
+            row["mode_search"] = result.mode.message
             for j, p in enumerate("bcd"):
                 row[p] = est[j] - tru[j]
                 row[f"tls_{p}"] = base[j] - tru[j]

@@ -133,6 +133,28 @@ def test_the_mode_is_found_along_the_valley_of_a_barely_determined_constraint(sp
     assert np.linalg.eigvalsh(result.mode.hessian).min() > 0
 
 
+def test_the_trust_region_refuses_points_where_the_objective_is_not_finite():
+    # f = Σ (x − 2√x): minimum at x = 1, NaN (with its gradient and Hessian) for x < 0.
+    # Scaled by a stale, too flat Hessian, the first step from (5, 3) lands at x < 0;
+    # that point must be refused, not handed to SciPy, which then raised "array must
+    # not contain infs or NaNs" (seen on seed 84 of the spindle benchmark).
+    import jax.numpy as jnp
+
+    from cspace_bayes.posterior import _trust_region
+
+    def objective(x):
+        return jnp.sum(x - 2 * jnp.sqrt(x))
+
+    def grad_hess(x):
+        return np.asarray(jax.grad(objective)(x)), np.asarray(jax.hessian(objective)(x))
+
+    start = jnp.array([5.0, 3.0])
+    assert not np.isfinite(float(objective(start - 10.0)))
+    x, f, steps = _trust_region(objective, grad_hess, start, 0.01 * np.eye(2), 0.0, 200)
+    np.testing.assert_allclose(np.asarray(x), [1.0, 1.0], atol=1e-8)
+    assert f == pytest.approx(-2.0) and 0 < steps < 200
+
+
 def test_nuts_posterior_is_an_arviz_datatree(tmp_path):
     problem = small_data(2)
     result = fit(problem, "nuts", chains=2, draws=300, warmup=300, seed=5)

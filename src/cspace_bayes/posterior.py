@@ -156,26 +156,45 @@ def _newton_decrement(gradient, hessian, floor: float) -> float:
     return float(gradient @ (vectors @ ((vectors.T @ gradient) / values))) / 2
 
 
-def _trust_region(value, grad_hess, x, hessian, floor: float):
+def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
     """SciPy's ``trust-exact`` from ``x``, in coordinates scaled by the (saddle-free)
     ``hessian`` there: ``x = x₀ + C u`` with ``C Cᵀ = H⁻¹``, so that the trust
     region is an ellipsoid of the posterior's own shape (about 2.5 times faster
-    than in the raw coordinates on the simulated spindle)."""
+    than in the raw coordinates on the simulated spindle).
+
+    A proposed point where the objective, its gradient or its Hessian is not
+    finite (far out, two constraints of a state can become dependent) counts as
+    +inf, so the step is refused and the region shrinks. SciPy builds its model at
+    every proposal before testing it, so such a point is given a finite stand-in
+    gradient and Hessian, which are never used.
+
+    Returns the point reached, its objective and the number of steps.
+    """
     values, vectors = _saddle_free(hessian, floor)
     scale = vectors / np.sqrt(values)
     x0 = np.asarray(x)
+    memory = {}
 
-    def scaled(u):
-        g, h = grad_hess(jnp.asarray(x0 + scale @ u))
-        return scale.T @ g, scale.T @ h @ scale
+    def evaluate(u):
+        key = u.tobytes()
+        if key not in memory:
+            point = jnp.asarray(x0 + scale @ u)
+            f = float(value(point))
+            g, h = grad_hess(point)
+            g, h = scale.T @ g, scale.T @ h @ scale
+            if not (np.isfinite(f) and np.isfinite(g).all() and np.isfinite(h).all()):
+                f, g, h = np.inf, np.zeros_like(u), np.eye(len(u))
+            memory.clear()
+            memory[key] = f, g, h
+        return memory[key]
 
     result = minimize(
-        lambda u: float(value(jnp.asarray(x0 + scale @ u))),
+        lambda u: evaluate(u)[0],
         np.zeros_like(x0),
-        jac=lambda u: scaled(u)[0],
-        hess=lambda u: scaled(u)[1],
+        jac=lambda u: evaluate(u)[1],
+        hess=lambda u: evaluate(u)[2],
         method="trust-exact",
-        options={"gtol": 1e-10, "maxiter": TRUST_STEPS},
+        options={"gtol": 1e-10, "maxiter": max_steps},
     )
     return jnp.asarray(x0 + scale @ result.x), float(result.fun), int(result.nit)
 
@@ -242,13 +261,25 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
             break
     message = f"Newton decrement {decrement:.2e} after {steps} Newton steps"
     evaluations = int(result.nfev) + steps
-    if decrement >= NEWTON_DECREMENT:
-        candidate, f_new, trust_steps = _trust_region(value, grad_hess, x, grad_hess(x)[1], floor)
+    trust_steps, runs = 0, 0
+    while decrement >= NEWTON_DECREMENT and trust_steps < TRUST_STEPS:
+        # Each run is scaled by the Hessian where it starts; SciPy stops a run whose
+        # scaling has gone stale far from its start ("a bad approximation"), and a
+        # new run from there, scaled afresh, goes on.
+        candidate, f_new, n = _trust_region(
+            value, grad_hess, x, grad_hess(x)[1], floor, TRUST_STEPS - trust_steps
+        )
+        trust_steps, runs = trust_steps + max(n, 1), runs + 1
+        if not f_new < f:
+            break
+        x, f = candidate, f_new
+        decrement = _newton_decrement(*grad_hess(x), floor)
+    if runs:
         evaluations += trust_steps
-        if f_new <= f:
-            x, f = candidate, f_new
-            decrement = _newton_decrement(*grad_hess(x), floor)
-            message += f", then {trust_steps} trust-region steps: decrement {decrement:.2e}"
+        message += (
+            f", then {trust_steps} trust-region steps in {runs} run{'s' * (runs > 1)}: "
+            f"decrement {decrement:.2e}"
+        )
     converged = decrement < NEWTON_DECREMENT
     return Mode(
         flat=np.asarray(x),
