@@ -155,6 +155,23 @@ def test_the_trust_region_refuses_points_where_the_objective_is_not_finite():
     assert f == pytest.approx(-2.0) and 0 < steps < 200
 
 
+def test_map_warns_when_the_mode_search_stops_before_the_mode(monkeypatch):
+    from cspace_bayes import posterior
+    from cspace_bayes.errors import ModeNotFoundWarning
+
+    problem = small_data(1)
+    monkeypatch.setattr(posterior, "NEWTON_STEPS", 0)
+    monkeypatch.setattr(posterior, "TRUST_STEPS", 0)
+    with pytest.warns(ModeNotFoundWarning, match=r"mode was not found \(Newton decrement inf"):
+        result = fit(problem, "map")
+    assert not result.mode.success
+    assert np.all(np.isfinite(result.sd))
+    monkeypatch.undo()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ModeNotFoundWarning)
+        assert fit(problem, "map").mode.success
+
+
 def test_nuts_posterior_is_an_arviz_datatree(tmp_path):
     problem = small_data(2)
     result = fit(problem, "nuts", chains=2, draws=300, warmup=300, seed=5)

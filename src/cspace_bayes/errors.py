@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["InputError"]
+__all__ = ["InputError", "ModeNotFoundWarning", "UndeterminedWarning"]
 
 
 class InputError(ValueError):
@@ -15,3 +15,12 @@ class InputError(ValueError):
 
 class UndeterminedWarning(UserWarning):
     """The data leave some constraint's parameters to the prior: its posterior is wide."""
+
+
+class ModeNotFoundWarning(UserWarning):
+    """The search for the posterior mode stopped before reaching it.
+
+    ``map``'s estimate and Laplace sds are then those of the point reached
+    (:attr:`cspace_bayes.posterior.Mode.message` says how far it was); ``nuts``
+    only starts there, so it does not warn.
+    """

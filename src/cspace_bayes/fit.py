@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.errors import InputError, UndeterminedWarning
+from cspace_bayes.errors import InputError, ModeNotFoundWarning, UndeterminedWarning
 from cspace_bayes.fns import fns_params
 from cspace_bayes.likelihood import constraint_params, make_layout
 from cspace_bayes.models import PARAMETER_NAMES
@@ -95,6 +95,15 @@ def fit(
     flips, rules = orient_all(problem, params)
     params[flips] = flip(params[flips])
     if method == "map":
+        if not found.success:
+            warnings.warn(
+                f"the posterior mode was not found ({found.message}): the map estimate and "
+                "its Laplace sds are those of the point reached; a constraint along whose "
+                "valley the search crawled is usually one the flags mark, and --method nuts "
+                "does not depend on it",
+                ModeNotFoundWarning,
+                stacklevel=2,
+            )
         cov, sd = laplace_cov(layout, found)
         # The Laplace approximation's 90 % interval: mean ± 1.645 sd.
         half = (NormalDist().inv_cdf(0.95) * sd).reshape(-1)
