@@ -151,9 +151,13 @@ def _saddle_free(hessian, floor: float):
     return np.maximum(np.abs(values), floor), vectors
 
 
-def _newton_decrement(gradient, hessian, floor: float) -> float:
+def _newton_step(gradient, hessian, floor: float):
+    """The saddle-free Newton step −|H|⁻¹g and its decrement gᵀ|H|⁻¹g/2: where the
+    Hessian is not positive definite its curvatures are flipped and floored, so
+    that the step goes downhill."""
     values, vectors = _saddle_free(hessian, floor)
-    return float(gradient @ (vectors @ ((vectors.T @ gradient) / values))) / 2
+    step = -(vectors @ ((vectors.T @ gradient) / values))
+    return step, float(-(gradient @ step)) / 2
 
 
 def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
@@ -241,12 +245,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     f, decrement, steps = float(value(x)), np.inf, 0
     while steps < NEWTON_STEPS:
         steps += 1
-        g, h = grad_hess(x)
-        # Where the Hessian is not positive definite, flip and floor its curvature
-        # (a saddle-free Newton step), so that every step goes downhill.
-        values, vectors = _saddle_free(h, floor)
-        step = -(vectors @ ((vectors.T @ g) / values))
-        decrement = float(-(g @ step)) / 2
+        step, decrement = _newton_step(*grad_hess(x), floor)
         if decrement < NEWTON_DECREMENT:
             break
         t = 1.0
@@ -273,7 +272,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
         if not f_new < f:
             break
         x, f = candidate, f_new
-        decrement = _newton_decrement(*grad_hess(x), floor)
+        _, decrement = _newton_step(*grad_hess(x), floor)
     if runs:
         evaluations += trust_steps
         message += (
