@@ -9,7 +9,9 @@ constraint: RMSE of the estimate (b, c, d in mm; the normal angle in degrees) be
 the KCR sd at the truth and TLS's RMSE; the share of 90 % intervals covering the
 truth; the mean wall time per fit (compilation included); for nuts also the median
 over seeds of the largest R-hat and of the smallest bulk ESS of (b, c, d, e, f), of
-that ESS per second of the whole fit, and of the divergent transitions per fit.
+that ESS per second of the whole fit, and of the divergent transitions per fit; how
+many seeds' mode searches ran again because a state was misfit, and the largest
+mean squared distance of a state (cspace_bayes.misfit).
 """
 
 import argparse
@@ -78,6 +80,9 @@ def main():
             sub = summary[summary.constraint == name].set_index("parameter")
             row = {"constraint": name, "seed": seed, "seconds": seconds, "divergent": divergent}
             row["mode_search"] = result.mode.message
+            fitness = result.state_fit
+            row["worst_mean_d2"] = fitness.mean_d2.max()
+            row["misfit_states"] = " ".join(fitness.state[fitness.misfit])
             for j, p in enumerate("bcd"):
                 row[p] = est[j] - tru[j]
                 row[f"tls_{p}"] = base[j] - tru[j]
@@ -108,6 +113,15 @@ def print_table(errors, bound, args):
             f"{args.chains} chains x ({args.warmup} warm-up + {args.draws} draws), max tree depth "
             f"{args.max_tree_depth}; divergent transitions per fit: median {divergent.median():.0f}"
             f", max {divergent.max()}"
+        )
+    if "misfit_states" in errors:
+        per_seed = errors.groupby("seed").first()
+        restarted = per_seed.mode_search.str.contains("restart").sum()
+        misfit = per_seed.misfit_states.fillna("").astype(str).str.len().gt(0).sum()
+        print(
+            f"mode searched again (a state misfit): {restarted} seeds; a state still misfit: "
+            f"{misfit} seeds; largest mean squared distance of a state: median "
+            f"{per_seed.worst_mean_d2.median():.2f}, max {per_seed.worst_mean_d2.max():.2f}"
         )
     print()
     nuts = args.method == "nuts"

@@ -170,7 +170,7 @@ def _simulate(args) -> int:
 
 def _fit(args) -> int:
     from cspace_bayes.data import load_demonstrations
-    from cspace_bayes.errors import ModeNotFoundWarning, UndeterminedWarning
+    from cspace_bayes.errors import FitWarning
     from cspace_bayes.fit import fit
     from cspace_bayes.problem import build_problem
     from cspace_bayes.report import write_report
@@ -181,8 +181,7 @@ def _fit(args) -> int:
     demos = load_demonstrations(args.data, task)
     problem = build_problem(task, demos)
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", UndeterminedWarning)
-        warnings.simplefilter("always", ModeNotFoundWarning)
+        warnings.simplefilter("always", FitWarning)
         result = fit(
             problem,
             method=args.method,
@@ -196,7 +195,7 @@ def _fit(args) -> int:
             progress=args.method == "nuts" and sys.stderr.isatty(),
         )
     for warning in caught:
-        if issubclass(warning.category, (UndeterminedWarning, ModeNotFoundWarning)):
+        if issubclass(warning.category, FitWarning):
             print(f"warning: {warning.message}", file=sys.stderr)
         else:
             warnings.warn_explicit(

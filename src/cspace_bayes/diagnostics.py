@@ -11,9 +11,13 @@ Two kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
   ``tolerance.angle`` (its sd is √(sd(e)² + sd(f)²) to first order), or a posterior
   sd of b, c or d above half the prior's (the data barely moved the prior).
 
+* **fit** (``map`` and ``nuts``): a state holding the constraint whose data the
+  mode does not explain (:mod:`cspace_bayes.misfit`): the fit did not reach a
+  model of those data (a local mode), or the label or the noise is wrong.
+
 A constraint failing a determination check is ``needs_more_demonstration`` (more
-data is the fix; convergence figures are listed in its reasons too), else one
-failing a convergence check is ``not_converged``, else ``ok``. ``reasons`` also
+data is the fix; convergence and fit figures are listed in its reasons too), else
+one failing a convergence or a fit check is ``not_converged``, else ``ok``. ``reasons`` also
 gives the range of every configuration variable over the constraint's data set,
 and ``advice`` what to demonstrate next (:mod:`cspace_bayes.advice`).
 """
@@ -25,6 +29,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from cspace_bayes.misfit import misfit_text
 from cspace_bayes.results import FLAG_COLUMNS, FitResult
 
 __all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "check"]
@@ -71,6 +76,19 @@ def _run_figures(result: FitResult) -> list[str]:
     return out
 
 
+def _misfits(result: FitResult, m: int) -> list[str]:
+    """The misfit states that hold constraint ``m``, one reason each."""
+    table = result.state_fit
+    if table is None:
+        return []
+    own = table[[m in c for c in table.constraints]]
+    return [
+        f"the fit does not explain {text} (a local mode, a wrong contact label, or noise "
+        "above the task's [noise])"
+        for text in misfit_text(own, result.constraints)
+    ]
+
+
 def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     """The flags table of ``result`` (columns ``constraint, status, reasons, advice``).
 
@@ -114,6 +132,7 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
                 ess = min(row.ess_bulk, row.ess_tail)
                 if ess < ESS_MIN:
                     unconverged.append(f"ess({p}) = {ess:.0f} < {ESS_MIN}")
+        unconverged += _misfits(result, m)
         if result.sd is None:
             status, reasons = "ok", ["no check ran: method 'tls' gives no uncertainty"]
         elif undetermined:

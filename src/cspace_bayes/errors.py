@@ -1,8 +1,14 @@
-"""The one exception that bad input raises."""
+"""The one exception that bad input raises, and the warnings of a fit."""
 
 from __future__ import annotations
 
-__all__ = ["InputError", "ModeNotFoundWarning", "UndeterminedWarning"]
+__all__ = [
+    "FitWarning",
+    "InputError",
+    "MisfitWarning",
+    "ModeNotFoundWarning",
+    "UndeterminedWarning",
+]
 
 
 class InputError(ValueError):
@@ -13,14 +19,24 @@ class InputError(ValueError):
     """
 
 
-class UndeterminedWarning(UserWarning):
+class FitWarning(UserWarning):
+    """Something a user of a fit must know: the base of the warnings below, which the
+    command line prints as ``warning: ...``."""
+
+
+class UndeterminedWarning(FitWarning):
     """The data leave some constraint's parameters to the prior: its posterior is wide."""
 
 
-class ModeNotFoundWarning(UserWarning):
+class ModeNotFoundWarning(FitWarning):
     """The search for the posterior mode stopped before reaching it.
 
     ``map``'s estimate and Laplace sds are then those of the point reached
     (:attr:`cspace_bayes.posterior.Mode.message` says how far it was); ``nuts``
     only starts there, so it does not warn.
     """
+
+
+class MisfitWarning(FitWarning):
+    """The estimate does not explain some state's data (:mod:`cspace_bayes.misfit`): a
+    local mode, a wrong contact label, or noise larger than the task's ``[noise]``."""

@@ -17,17 +17,30 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.errors import InputError, ModeNotFoundWarning, UndeterminedWarning
+from cspace_bayes.errors import (
+    InputError,
+    MisfitWarning,
+    ModeNotFoundWarning,
+    UndeterminedWarning,
+)
 from cspace_bayes.fns import fns_params
-from cspace_bayes.likelihood import constraint_params, make_layout
+from cspace_bayes.likelihood import Layout, constraint_params, make_layout
+from cspace_bayes.misfit import misfit_text, private_features, state_fit
 from cspace_bayes.models import PARAMETER_NAMES
 from cspace_bayes.orientation import flip, orient_all
-from cspace_bayes.posterior import find_mode, initial_flat, laplace_cov, run_nuts
+from cspace_bayes.posterior import (
+    Mode,
+    find_mode,
+    initial_flat,
+    laplace_cov,
+    log_posterior,
+    run_nuts,
+)
 from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
 from cspace_bayes.tls import fit_tls
 
-__all__ = ["METHODS", "MODES", "fit", "starting_estimates", "undetermined"]
+__all__ = ["METHODS", "MODES", "fit", "search_mode", "starting_estimates", "undetermined"]
 
 METHODS = ("tls", "map", "nuts")
 MODES = ("joint", "independent")
@@ -43,6 +56,54 @@ def starting_estimates(problem: Problem) -> np.ndarray:
     flips, _ = orient_all(problem, start)
     start[flips] = flip(start[flips])
     return start
+
+
+def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.DataFrame]:
+    """The posterior mode from ``start``, searched again where it leaves a state misfit.
+
+    After :func:`~cspace_bayes.posterior.find_mode`, :func:`~cspace_bayes.misfit.state_fit`
+    tests whether the mode explains every state's data. Where some state is misfit,
+    the search runs again from ``start`` with the features that only misfit
+    states' constraints use put at the prior's centre (lengths 0, normals kept);
+    the higher of the two modes is kept. (Restarting from the mode found instead
+    does not work: there the misfit feature has already pulled the features it
+    shares with well-fitted constraints into a compromise.) This
+    catches a local mode left by a start far off: on seed 84 of the simulated
+    spindle, FNS put j-3's vertex 2.7 m away and the mode found left state 66 at a
+    mean squared distance of 288 (log posterior −11 030); the second search reached
+    the mode that the truth leads to (−4 674).
+
+    Returns the mode and its :func:`~cspace_bayes.misfit.state_fit` table.
+    """
+    found = find_mode(layout, start, length_scale)
+    table = state_fit(layout, found.flat)
+    vertices, edges = private_features(layout, table)
+    if not table.misfit.any() or not (vertices or edges):
+        return found, table
+    restart = np.array(start, dtype=np.float64)
+    nv = len(layout.vertices)
+    for v in vertices:
+        restart[2 * v : 2 * v + 2] = 0.0
+    for e in edges:
+        restart[2 * nv + 2 * e] = 0.0
+    again = find_mode(layout, restart, length_scale)
+    before, after = (
+        float(log_posterior(layout, jnp.asarray(x), length_scale)) for x in (found.flat, again.flat)
+    )
+    names = [f"vertex {layout.vertices[v].name}" for v in vertices]
+    names += [f"edge {layout.edges[e].name}" for e in edges]
+    states = ", ".join(table.state[table.misfit])
+    if not after > before:
+        message = f"; a restart with {', '.join(names)} at the prior's centre (misfit {states}) "
+        return found._replace(message=found.message + message + "found no better mode"), table
+    message = (
+        f"; restarted with {', '.join(names)} at the prior's centre (misfit {states}): "
+        f"log posterior {before:.6g} -> {after:.6g}; then {again.message}"
+    )
+    again = again._replace(
+        message=found.message + message, evaluations=found.evaluations + again.evaluations
+    )
+    return again, state_fit(layout, again.flat)
 
 
 def fit(
@@ -90,7 +151,16 @@ def fit(
     length_scale = problem.task.length_scale
     layout = make_layout(problem, mode)
     start = initial_flat(layout, starting_estimates(problem), length_scale)
-    found = find_mode(layout, start, length_scale)
+    found, fitness = search_mode(layout, start, length_scale)
+    misfits = misfit_text(fitness, problem.constraints)
+    if misfits:
+        warnings.warn(
+            f"the fit does not explain the data of {'; '.join(misfits)}: a wrong contact label, "
+            "noise larger than the task's [noise], or a mode that the search could not leave; "
+            "see flags.csv",
+            MisfitWarning,
+            stacklevel=2,
+        )
     params = np.array(constraint_params(layout, found.flat))
     flips, rules = orient_all(problem, params)
     params[flips] = flip(params[flips])
@@ -129,6 +199,7 @@ def fit(
                 posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
                 mode=found,
                 layout_mode=mode,
+                state_fit=fitness,
             )
         )
     samples = run_nuts(
@@ -158,6 +229,7 @@ def fit(
             posterior=posterior,
             mode=found,
             layout_mode=mode,
+            state_fit=fitness,
         )
     )
 

@@ -46,6 +46,7 @@ __all__ = [
     "constraint_sd",
     "log_likelihood",
     "make_layout",
+    "squared_distances",
     "whitened_residuals",
 ]
 
@@ -67,14 +68,17 @@ class Batch:
 
     Arrays keep the sample axis last, so that the arithmetic vectorises, and
     samples of the same constraints sit side by side: ``runs`` lists, in order,
-    each run's constraint indices (k,) and its length. ``xi[j]`` (5, n) is each
-    sample's j-th constraint's :math:`\xi(q_i)` and ``jac[j]`` (5, 4, n) its
-    :math:`\partial\xi/\partial q` (JAX), so that :math:`r_j = \xi_j^\top\beta_j` and
-    :math:`G_j = \beta_j^\top J_j` exactly. Each sample's β comes from broadcasting
-    over its run (static), so no traced index is needed.
+    each run's constraint indices (k,) and its length, and ``members`` the index
+    in ``Layout.groups`` of each group whose samples follow one another here.
+    ``xi[j]`` (5, n) is each sample's j-th constraint's :math:`\xi(q_i)` and
+    ``jac[j]`` (5, 4, n) its :math:`\partial\xi/\partial q` (JAX), so that
+    :math:`r_j = \xi_j^\top\beta_j` and :math:`G_j = \beta_j^\top J_j` exactly. Each
+    sample's β comes from broadcasting over its run (static), so no traced index is
+    needed.
     """
 
     runs: tuple[tuple[tuple[int, ...], int], ...] = dataclasses.field(metadata={"static": True})
+    members: tuple[int, ...] = dataclasses.field(metadata={"static": True})  # groups, in order
     xi: np.ndarray  # (k, 5, n)
     jac: np.ndarray  # (k, 5, 4, n)
 
@@ -197,9 +201,11 @@ def _batches(groups, models) -> tuple[Batch, ...]:
     moments = {xi: (map_rows(xi, every_q), map_rows(jacobian_in_q(xi), every_q)) for xi in forms}
     out = []
     for k in sorted({len(g.constraints) for g in groups}):
-        members = sorted(
-            (g for g in groups if len(g.constraints) == k), key=lambda g: g.constraints
+        order = sorted(
+            (i for i, g in enumerate(groups) if len(g.constraints) == k),
+            key=lambda i: groups[i].constraints,
         )
+        members = [groups[i] for i in order]
         runs = []
         for g in members:
             if runs and runs[-1][0] == g.constraints:
@@ -217,6 +223,7 @@ def _batches(groups, models) -> tuple[Batch, ...]:
         out.append(
             Batch(
                 runs=tuple((tuple(c), n) for c, n in runs),
+                members=tuple(order),
                 xi=np.ascontiguousarray(xi),
                 jac=np.ascontiguousarray(jac),
             )
@@ -336,3 +343,24 @@ def log_likelihood(layout: Layout, flat, per_sample: bool = False):
     if per_sample:
         return terms
     return sum(jnp.sum(t) for t in terms)
+
+
+def squared_distances(layout: Layout, flat) -> list[np.ndarray]:
+    r"""Each sample's squared Mahalanobis distance :math:`r_i^\top (G_i\Sigma G_i^\top)^{-1} r_i`
+    to the intersection of its state's C-surfaces, one array (n,) per group of
+    ``layout.groups``, in that order, whichever path computes it.
+
+    At the truth, to first order, a sample of a ``k``-constraint state gives a
+    :math:`\chi^2_k` variate.
+    """
+    terms = [np.asarray(-2.0 * t) for t in log_likelihood(layout, jnp.asarray(flat), True)]
+    if layout.batches is None:
+        return terms
+    out = [None] * len(layout.groups)
+    for batch, term in zip(layout.batches, terms, strict=True):
+        start = 0
+        for i in batch.members:
+            n = len(layout.groups[i].q)
+            out[i] = term[start : start + n]
+            start += n
+    return out

@@ -56,6 +56,9 @@ class FitResult:
         (:class:`cspace_bayes.posterior.Mode`).
     layout_mode : str
         ``"joint"`` or ``"independent"``: how features were shared in the fit.
+    state_fit : pandas.DataFrame or None
+        For ``map`` and ``nuts``, how well the mode explains each state's data
+        (:func:`cspace_bayes.misfit.state_fit`).
     """
 
     method: str
@@ -68,6 +71,7 @@ class FitResult:
     flags: pd.DataFrame | None = field(default=None)
     mode: object | None = None
     layout_mode: str = "joint"
+    state_fit: pd.DataFrame | None = None
 
     @property
     def constraints(self) -> tuple[str, ...]:

@@ -1,0 +1,154 @@
+"""The chi-squared test of each state's fit, and the second mode search that it triggers."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.stats import chi2
+
+from cspace_bayes import build_problem
+from cspace_bayes.data import demonstrations_from_frame
+from cspace_bayes.diagnostics import check
+from cspace_bayes.errors import MisfitWarning
+from cspace_bayes.fit import fit, search_mode, starting_estimates
+from cspace_bayes.likelihood import log_likelihood, make_layout, squared_distances
+from cspace_bayes.misfit import MISFIT_RATIO, private_features, state_fit
+from cspace_bayes.models import MODELS
+from cspace_bayes.posterior import find_mode, initial_flat
+from cspace_bayes.task import Constraint, Feature, Task
+from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
+
+# A second body vertex j on the floor (edge 10, shared with b-10), seen in its own
+# state over a narrow sweep of θ, as j-3 is on the simulated spindle.
+J = np.array([0.2, 0.44, -0.011, 0.0, 1.0])
+TRUTH = np.array([FLOOR, WALL, J])
+
+
+def three_task():
+    task = small_task()
+    constraints = dict(task.constraints)
+    constraints["j-10"] = Constraint(
+        "j-10",
+        MODELS["body_vertex_edge"],
+        Feature("body", "vertex", "j"),
+        task.constraints["b-10"].edge,
+    )
+    return Task(
+        name="three-surfaces",
+        angle_unit="rad",
+        noise_sd=NOISE,
+        tolerance_length=0.002,
+        tolerance_angle=math.radians(1.0),
+        constraints=constraints,
+        states={**task.states, "66": ("j-10",)},
+        length_scale=1.0,
+    )
+
+
+def three_data(seed, noise=True, mislabelled=0):
+    """Floor (state 8), wall (9) and vertex j on the floor (66); the last ``mislabelled``
+    wall samples carry the floor's label."""
+    rng = np.random.default_rng(seed)
+    n, nj = 150, 42
+    theta = np.radians(np.linspace(-20, 35, n))
+    floor = solve(
+        FLOOR, np.column_stack([np.linspace(0, 0.1, n), np.zeros(n), theta, 0 * theta]), 1
+    )
+    wall = solve(
+        WALL, np.column_stack([np.zeros(n), np.linspace(0.3, 0.4, n), theta, 0 * theta]), 0
+    )
+    theta_j = np.radians(np.linspace(-14, 1, nj))
+    on_j = solve(
+        J, np.column_stack([np.linspace(0, 0.02, nj), np.zeros(nj), theta_j, 0 * theta_j]), 1
+    )
+    above_floor = floor[:12] + np.array([0, 0.004, 0, 0])
+    beside_wall = wall[:12] + np.array([0.004, 0, 0, 0])
+    q = np.r_[above_floor, floor, beside_wall, wall, on_j]
+    wall_labels = ["9"] * (n - mislabelled) + ["8"] * mislabelled
+    states = ["2"] * 12 + ["8"] * n + ["2"] * 12 + wall_labels + ["66"] * nj
+    if noise:
+        q = q + rng.normal(size=q.shape) * NOISE
+    frame = pd.DataFrame({"demo": "D1", "t": np.arange(len(q)) / 120, "state": states})
+    for k, c in enumerate(("y", "z", "theta", "delta")):
+        frame[c] = q[:, k]
+    task = three_task()
+    return build_problem(task, demonstrations_from_frame(frame, task))
+
+
+def test_squared_distances_are_the_same_on_both_paths_and_sum_to_the_likelihood():
+    problem = three_data(0)
+    flat = initial_flat(make_layout(problem), TRUTH, 1.0)
+    fast, general = make_layout(problem, fast=True), make_layout(problem, fast=False)
+    assert fast.batches is not None and general.batches is None
+    a, b = squared_distances(fast, flat), squared_distances(general, flat)
+    assert [len(g.q) for g in fast.groups] == [x.size for x in a] == [x.size for x in b]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-10)
+    total = sum(float(np.sum(x)) for x in a)
+    assert total == pytest.approx(-2 * float(log_likelihood(fast, jnp.asarray(flat))), rel=1e-12)
+
+
+def test_at_the_truth_every_state_fits_as_the_noise_says():
+    problem = three_data(3)
+    layout = make_layout(problem)
+    table = state_fit(layout, initial_flat(layout, TRUTH, 1.0))
+    assert list(table.state) == ["8", "9", "66"] and list(table.samples) == [150, 150, 42]
+    assert not table.misfit.any()
+    # mean D² of n χ²₁ variates: 1 ± sqrt(2/n)
+    assert np.all(np.abs(table.mean_d2 - 1) < 4 * np.sqrt(2 / table.samples)), table
+    np.testing.assert_allclose(
+        table.p_value, chi2.sf(table.mean_d2 * table.samples, table.samples), rtol=1e-12
+    )
+    # noise-free data lie on the surfaces
+    layout = make_layout(three_data(3, noise=False))
+    assert state_fit(layout, initial_flat(layout, TRUTH, 1.0)).mean_d2.max() < 1e-20
+
+
+def test_a_vertex_started_far_off_is_searched_again_from_the_prior_centre():
+    # From j 2.7 m off (what FNS gave j-3 on seed 84 of the simulated spindle) the
+    # mode search stops in a local mode with j 25 m away and state 66 misfit; the
+    # second search, j restarted at (0, 0), reaches the mode that the truth leads to.
+    problem = three_data(0)
+    layout = make_layout(problem)
+    start = starting_estimates(problem)
+    start[2, 1:3] = (-0.49, -2.74)
+    flat = initial_flat(layout, start, 1.0)
+    local = find_mode(layout, flat, 1.0)
+    table = state_fit(layout, local.flat)
+    assert list(table.state[table.misfit]) == ["66"]
+    assert table.mean_d2.iloc[2] > 100 * MISFIT_RATIO
+    assert private_features(layout, table) == ([1], [])  # vertex j only: edge 10 is b-10's too
+    found, table = search_mode(layout, flat, 1.0)
+    assert "restarted with vertex j at the prior's centre (misfit 66)" in found.message
+    assert not table.misfit.any()
+    best = find_mode(layout, initial_flat(layout, TRUTH, 1.0), 1.0)
+    np.testing.assert_allclose(found.flat, best.flat, atol=1e-7)
+
+
+def test_a_wrong_contact_label_warns_and_flags_the_state():
+    # 40 wall samples labelled as floor contact: no mode explains state 8, and the
+    # compromise that vertex b makes leaves state 9 misfit too. A second search, with
+    # vertex b and edge 8 (the misfit constraints' own) at the prior's centre, finds no
+    # better mode; the fit warns and the flags say which states.
+    problem = three_data(0, mislabelled=40)
+    with pytest.warns(MisfitWarning, match=r"does not explain the data of state 8 \(b-10\): mean"):
+        result = fit(problem, "map")
+    assert list(result.state_fit.state[result.state_fit.misfit]) == ["8", "9"]
+    assert "a restart with vertex b, edge 8 at the prior's centre" in result.mode.message
+    assert result.mode.message.endswith("found no better mode")
+    flags = check(result).set_index("constraint")
+    for name, state in (("b-10", "8"), ("b-8", "9")):
+        assert flags.loc[name, "status"] in ("not_converged", "needs_more_demonstration")
+        assert f"the fit does not explain state {state} ({name})" in flags.loc[name, "reasons"]
+    assert "does not explain" not in flags.loc["j-10", "reasons"]
+
+
+def test_a_good_fit_is_not_called_misfit(spindle_map):
+    # Seed 0 of the simulated spindle: 16 states, 120 to 1596 samples each.
+    _, result = spindle_map
+    table = result.state_fit
+    assert len(table) == 16 and not table.misfit.any()
+    assert table.mean_d2.between(0.7, 1.3).all(), table
+    assert "restart" not in result.mode.message
