@@ -12,7 +12,7 @@ import pytest
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.diagnostics import check
-from cspace_bayes.errors import UndeterminedWarning
+from cspace_bayes.errors import ModeNotFoundWarning, UndeterminedWarning
 from cspace_bayes.fit import fit
 from cspace_bayes.kcr import kcr_bound
 from cspace_bayes.likelihood import make_layout
@@ -127,9 +127,20 @@ def test_the_mode_is_found_along_the_valley_of_a_barely_determined_constraint(sp
     # On the simulated spindle Newton crawls along g-5's long curved valley (decrement
     # about 1e-2 after its 50 steps; where it stopped moved with rounding). The trust
     # region then reaches the mode: decrement under 1e-9, Hessian positive definite.
+    # A trust-region run stops after TRUST_RUN steps and Newton goes on from there
+    # (more Newton steps than one phase takes): on seed 0, 500 steps, then 9 Newton
+    # steps to the target.
+    import re
+
+    from cspace_bayes import posterior
+
     _, result = spindle_map
-    assert "trust-region" in result.mode.message
-    assert result.mode.success, result.mode.message
+    message = result.mode.message
+    steps = re.search(r"after (\d+) Newton steps and (\d+) trust", message)
+    newton, trust = map(int, steps.groups())
+    assert newton > posterior.NEWTON_STEPS and 0 < trust <= posterior.TRUST_STEPS, message
+    decrement = float(re.match(r"Newton decrement (\S+) after", message).group(1))
+    assert decrement < posterior.NEWTON_DECREMENT and result.mode.success, message
     assert np.linalg.eigvalsh(result.mode.hessian).min() > 0
 
 
@@ -157,12 +168,12 @@ def test_the_trust_region_refuses_points_where_the_objective_is_not_finite():
 
 def test_map_warns_when_the_mode_search_stops_before_the_mode(monkeypatch):
     from cspace_bayes import posterior
-    from cspace_bayes.errors import ModeNotFoundWarning
 
     problem = small_data(1)
     monkeypatch.setattr(posterior, "NEWTON_STEPS", 0)
     monkeypatch.setattr(posterior, "TRUST_STEPS", 0)
-    with pytest.warns(ModeNotFoundWarning, match=r"mode was not found \(Newton decrement inf"):
+    monkeypatch.setattr(posterior, "FOUND_DECREMENT", 0.0)
+    with pytest.warns(ModeNotFoundWarning, match=r"not found \(Newton decrement \S+ after 0 "):
         result = fit(problem, "map")
     assert not result.mode.success
     assert np.all(np.isfinite(result.sd))
@@ -170,6 +181,19 @@ def test_map_warns_when_the_mode_search_stops_before_the_mode(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error", ModeNotFoundWarning)
         assert fit(problem, "map").mode.success
+
+
+def test_a_search_whose_steps_run_out_near_the_mode_counts_as_found(monkeypatch):
+    from cspace_bayes import posterior
+
+    problem = small_data(1)
+    monkeypatch.setattr(posterior, "NEWTON_DECREMENT", 0.0)  # a target never reached
+    monkeypatch.setattr(posterior, "TRUST_STEPS", 0)
+    found = fit(problem, "map").mode
+    assert found.success and "below 1e-04: the mode counts as found)" in found.message
+    monkeypatch.setattr(posterior, "FOUND_DECREMENT", 1e-30)
+    with pytest.warns(ModeNotFoundWarning, match="not below 1e-30: not found"):
+        assert not fit(problem, "map").mode.success
 
 
 def test_nuts_posterior_is_an_arviz_datatree(tmp_path):

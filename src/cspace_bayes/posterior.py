@@ -134,14 +134,19 @@ def _gradient_and_hessian(flat, layout: Layout, length_scale: float):
 _objective_grad_hess = jax.jit(_gradient_and_hessian, static_argnums=2)
 
 
-#: Newton steps after least squares, and the Newton decrement gᵀH⁻¹g/2 (in units
-#: of log density) below which the mode counts as found: the remaining offset is
-#: then about 1e-4 posterior sd. Along the long curved valley of a poorly
-#: determined constraint Newton crawls; a trust region then takes over, for at
-#: most ``TRUST_STEPS`` steps.
+#: Newton steps per phase, and the Newton decrement gᵀH⁻¹g/2 (in units of log
+#: density) that the search aims for: the remaining offset is then about 1e-4
+#: posterior sd, and the point reached does not depend on rounding. Along the long
+#: curved valley of a poorly determined constraint Newton crawls; a trust region
+#: then takes over, for runs of at most ``TRUST_RUN`` steps, each followed by
+#: Newton again, and ``TRUST_STEPS`` in all.
 NEWTON_STEPS = 50
 TRUST_STEPS = 2000
+TRUST_RUN = 500
 NEWTON_DECREMENT = 1e-9
+#: Where the steps run out first, the mode counts as found when the decrement is
+#: below this: the Newton step is then under 0.015 posterior sd.
+FOUND_DECREMENT = 1e-4
 
 
 def _saddle_free(hessian, floor: float):
@@ -212,7 +217,11 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     quadratically where the posterior is close to Gaussian. Where Newton has
     not converged after ``NEWTON_STEPS`` (it crawls along the long curved valley
     of a constraint the data barely determine), SciPy's ``trust-exact`` follows
-    the valley to the mode; without it the point reached depends on rounding.
+    the valley, in runs of up to ``TRUST_RUN`` steps, each followed by Newton
+    again; without it the point reached depends on rounding.
+
+    The search aims for a Newton decrement below :data:`NEWTON_DECREMENT`;
+    :attr:`Mode.success` says whether it ended below :data:`FOUND_DECREMENT`.
     """
     result = least_squares(
         lambda x: np.asarray(_residuals_jit(jnp.asarray(x), layout, length_scale)),
@@ -242,8 +251,49 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
         return memory[key]
 
     x = jnp.asarray(result.x)
-    f, decrement, steps = float(value(x)), np.inf, 0
-    while steps < NEWTON_STEPS:
+    f = float(value(x))
+    newton = trust = runs = 0
+    while True:
+        x, f, decrement, steps = _newton(value, grad_hess, x, f, floor, NEWTON_STEPS)
+        newton += steps
+        if decrement < NEWTON_DECREMENT or trust >= TRUST_STEPS:
+            break
+        # Each run is scaled by the Hessian where it starts. SciPy stops a run whose
+        # scaling has gone stale far from its start ("a bad approximation"); a run
+        # that goes on crawling is stopped after TRUST_RUN steps. Newton, from where
+        # either stopped, often converges at once.
+        candidate, f_new, steps = _trust_region(
+            value, grad_hess, x, grad_hess(x)[1], floor, min(TRUST_RUN, TRUST_STEPS - trust)
+        )
+        trust, runs = trust + max(steps, 1), runs + 1
+        if not f_new < f:
+            break
+        x, f = candidate, f_new
+    message = f"Newton decrement {decrement:.2e} after {newton} Newton steps"
+    if runs:
+        message += f" and {trust} trust-region steps in {runs} run{'s' * (runs > 1)}"
+    converged = decrement < FOUND_DECREMENT
+    if decrement >= NEWTON_DECREMENT:
+        verdict = "the mode counts as found" if converged else "not found"
+        message += (
+            f" (not the {NEWTON_DECREMENT:.0e} aimed for; "
+            f"{'' if converged else 'not '}below {FOUND_DECREMENT:.0e}: {verdict})"
+        )
+    return Mode(
+        flat=np.asarray(x),
+        hessian=grad_hess(x)[1],
+        success=converged,
+        message=message,
+        evaluations=int(result.nfev) + newton + trust,
+    )
+
+
+def _newton(value, grad_hess, x, f, floor: float, max_steps: int):
+    """Damped saddle-free Newton steps from ``x`` (objective ``f``) until the decrement
+    is below :data:`NEWTON_DECREMENT`, the line search fails or ``max_steps`` are
+    taken. Returns the point, its objective and decrement, and the steps taken."""
+    decrement, steps = np.inf, 0
+    while steps < max_steps:
         steps += 1
         step, decrement = _newton_step(*grad_hess(x), floor)
         if decrement < NEWTON_DECREMENT:
@@ -258,35 +308,9 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
             t /= 2
         else:
             break
-    message = f"Newton decrement {decrement:.2e} after {steps} Newton steps"
-    evaluations = int(result.nfev) + steps
-    trust_steps, runs = 0, 0
-    while decrement >= NEWTON_DECREMENT and trust_steps < TRUST_STEPS:
-        # Each run is scaled by the Hessian where it starts; SciPy stops a run whose
-        # scaling has gone stale far from its start ("a bad approximation"), and a
-        # new run from there, scaled afresh, goes on.
-        candidate, f_new, n = _trust_region(
-            value, grad_hess, x, grad_hess(x)[1], floor, TRUST_STEPS - trust_steps
-        )
-        trust_steps, runs = trust_steps + max(n, 1), runs + 1
-        if not f_new < f:
-            break
-        x, f = candidate, f_new
+    if steps == max_steps or not np.isfinite(decrement):
         _, decrement = _newton_step(*grad_hess(x), floor)
-    if runs:
-        evaluations += trust_steps
-        message += (
-            f", then {trust_steps} trust-region steps in {runs} run{'s' * (runs > 1)}: "
-            f"decrement {decrement:.2e}"
-        )
-    converged = decrement < NEWTON_DECREMENT
-    return Mode(
-        flat=np.asarray(x),
-        hessian=grad_hess(x)[1],
-        success=converged,
-        message=message + ("" if converged else f" (not below {NEWTON_DECREMENT:.0e})"),
-        evaluations=evaluations,
-    )
+    return x, f, decrement, steps
 
 
 def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
