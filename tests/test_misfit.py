@@ -133,7 +133,7 @@ def test_a_wrong_contact_label_warns_and_flags_the_state():
     # vertex b and edge 8 (the misfit constraints' own) at the prior's centre, finds no
     # better mode; the fit warns and the flags say which states.
     problem = three_data(0, mislabelled=40)
-    with pytest.warns(MisfitWarning, match=r"does not explain the data of state 8 \(b-10\): mean"):
+    with pytest.warns(MisfitWarning, match=r"does not explain state 8 \(b-10\): mean"):
         result = fit(problem, "map")
     assert list(result.state_fit.state[result.state_fit.misfit]) == ["8", "9"]
     assert "a restart with vertex b, edge 8 at the prior's centre" in result.mode.message
@@ -143,6 +143,9 @@ def test_a_wrong_contact_label_warns_and_flags_the_state():
         assert flags.loc[name, "status"] in ("not_converged", "needs_more_demonstration")
         assert f"the fit does not explain state {state} ({name})" in flags.loc[name, "reasons"]
     assert "does not explain" not in flags.loc["j-10", "reasons"]
+    # In independent mode the groups are the constraints' data sets.
+    with pytest.warns(MisfitWarning, match=r"does not explain the data set of b-10: mean"):
+        fit(problem, "map", mode="independent")
 
 
 def test_a_good_fit_is_not_called_misfit(spindle_map):
@@ -152,3 +155,18 @@ def test_a_good_fit_is_not_called_misfit(spindle_map):
     assert len(table) == 16 and not table.misfit.any()
     assert table.mean_d2.between(0.7, 1.3).all(), table
     assert "restart" not in result.mode.message
+
+
+def test_the_command_line_prints_the_misfit_and_writes_it_into_the_flags(tmp_path, capsys):
+    from cspace_bayes.cli import main
+    from cspace_bayes.task import task_to_toml
+
+    problem = three_data(0, mislabelled=40)
+    (tmp_path / "task.toml").write_text(task_to_toml(problem.task))
+    problem.demos.frame.to_csv(tmp_path / "data.csv", index=False)
+    out = tmp_path / "R"
+    args = ["fit", str(tmp_path / "task.toml"), str(tmp_path / "data.csv"), "--out", str(out)]
+    assert main([*args, "--method", "map", "--no-report"]) == 0
+    assert "warning: the fit does not explain state 8 (b-10): mean" in capsys.readouterr().err
+    flags = pd.read_csv(out / "flags.csv").set_index("constraint")
+    assert "the fit does not explain state 8 (b-10)" in flags.loc["b-10", "reasons"]

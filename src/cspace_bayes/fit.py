@@ -155,7 +155,7 @@ def fit(
     misfits = misfit_text(fitness, problem.constraints)
     if misfits:
         warnings.warn(
-            f"the fit does not explain the data of {'; '.join(misfits)}: a wrong contact label, "
+            f"the fit does not explain {'; '.join(misfits)}: a wrong contact label, "
             "noise larger than the task's [noise], or a mode that the search could not leave; "
             "see flags.csv",
             MisfitWarning,

@@ -93,12 +93,15 @@ def private_features(layout: Layout, table: pd.DataFrame) -> tuple[list[int], li
 
 
 def misfit_text(table: pd.DataFrame, constraints) -> list[str]:
-    """One phrase per misfit state, e.g. ``"state 66 (j-3): mean D² 288 over 42 samples"``."""
+    """One phrase per misfit state, e.g. ``"state 66 (j-3): mean squared Mahalanobis
+    distance 288 over 42 samples, where the task's noise gives 1"``; in ``independent``
+    mode, whose groups are the constraints' data sets, ``"the data set of j-3: ..."``."""
     out = []
     for row in table[table.misfit].itertuples():
         names = " ".join(constraints[k] for k in row.constraints)
+        where = f"the data set of {names}" if row.state == names else f"state {row.state} ({names})"
         out.append(
-            f"state {row.state} ({names}): mean squared Mahalanobis distance {row.mean_d2:.3g} "
+            f"{where}: mean squared Mahalanobis distance {row.mean_d2:.3g} "
             f"over {row.samples} samples, where the task's noise gives 1"
         )
     return out
