@@ -107,11 +107,44 @@ def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
     assert kj.sd[names.index("c-13"), :3].max() > 0.004
     # Twice the data: information doubles, so the bound falls by √2 (up to the weak prior).
     doubled = joint.replace(
-        groups=tuple(dataclasses.replace(g, q=np.r_[g.q, g.q]) for g in joint.groups)
+        groups=tuple(dataclasses.replace(g, q=np.r_[g.q, g.q]) for g in joint.groups),
+        batches=None,  # the general path, which reads the groups
     )
     info1 = fisher_information(joint, true_flat(joint, truth), 1e6)
     info2 = fisher_information(doubled, true_flat(joint, truth), 1e6)
     np.testing.assert_allclose(info2, 2 * info1, rtol=1e-9, atol=1e-6)
+
+
+def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(problem, truth):
+    # I = Σ_i H_iᵀ (G_i Σ G_iᵀ)⁻¹ H_i written out per state with JAX's derivatives of φ,
+    # against the Gram matrix of the held-covariance whitened residuals (both paths).
+    from cspace_bayes.likelihood import state_covariance, state_residual
+
+    fast, general = make_layout(problem, "joint"), make_layout(problem, "joint", fast=False)
+    flat = jnp.asarray(true_flat(fast, truth))
+
+    @jax.jit
+    def information(flat):
+        total = jnp.zeros((fast.size, fast.size))
+        for group in general.groups:
+            phis = tuple(general.models[k].phi for k in group.constraints)
+
+            def residual(q, x, phis=phis, group=group):
+                params = constraint_params(general, x)
+                return state_residual(phis, [params[k] for k in group.constraints])(q)
+
+            q = jnp.asarray(group.q)
+            h = jax.vmap(jax.jacfwd(residual, argnums=1), (0, None))(q, flat)  # (n, k, P)
+            g = jax.vmap(jax.jacfwd(residual, argnums=0), (0, None))(q, flat)  # (n, k, 4)
+            s = jnp.moveaxis(state_covariance(g, jnp.asarray(general.noise_var)), -1, 0)
+            total += jnp.einsum("nkp,nkq->pq", h, jnp.linalg.solve(s, h))
+        return total
+
+    reference = np.asarray(information(flat))
+    assert max(len(g.constraints) for g in general.groups) == 3
+    for layout in (fast, general):
+        info = fisher_information(layout, flat, 1e100)  # the prior's precision 1e-200
+        np.testing.assert_allclose(info, reference, rtol=1e-9, atol=1e-9 * np.abs(reference).max())
 
 
 @pytest.mark.parametrize("mode", ["joint", "independent"])

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.kcr import fisher_information
-from cspace_bayes.likelihood import Layout, constraint_params, constraint_sd
+from cspace_bayes.likelihood import Layout, constraint_params
 from cspace_bayes.projection import project
 
 __all__ = ["DURATIONS", "WIDENINGS", "Advice", "advise", "data_rate", "segment_information"]
@@ -88,9 +88,10 @@ def _path_on_surface(phi, params, q_desired, metric):
     return jax.vmap(one)(q_desired)
 
 
-@functools.partial(jax.jit, static_argnums=(3,))
-def _segment_information(flat, layout: Layout, q, m: int):
-    phi = layout.models[m].phi
+@functools.partial(jax.jit, static_argnums=(0,))
+def _segment_information(phi, flat, layout: Layout, q, weight, m):
+    """Σ_i w_i h_i h_iᵀ / (g_i Σ g_iᵀ) over the samples ``q`` of constraint ``m`` (traced,
+    so one compilation serves every constraint of a model and every path)."""
 
     def residual(x, theta):
         return phi(x, constraint_params(layout, theta)[m])
@@ -98,20 +99,25 @@ def _segment_information(flat, layout: Layout, q, m: int):
     h = jax.vmap(jax.grad(residual, argnums=1), (0, None))(q, flat)  # (n, P)
     g = jax.vmap(jax.grad(residual, argnums=0), (0, None))(q, flat)  # (n, 4)
     s = jnp.sum(g**2 * jnp.asarray(layout.noise_var), axis=1)
-    return jnp.einsum("np,nq,n->pq", h, h, 1.0 / s)
+    return jnp.einsum("np,nq,n->pq", h, h, weight / s)
 
 
-def segment_information(layout: Layout, flat, m: int, q) -> np.ndarray:
-    """Fisher information (P, P) that samples ``q`` (n, 4) holding constraint ``m`` alone add."""
-    return np.asarray(_segment_information(jnp.asarray(flat), layout, jnp.asarray(q), m))
+def segment_information(layout: Layout, flat, m: int, q, weight=None) -> np.ndarray:
+    """Fisher information (P, P) that samples ``q`` (n, 4) holding constraint ``m`` alone
+    add, each counted ``weight`` (n,) times (default once)."""
+    q = jnp.asarray(q)
+    weight = jnp.ones(len(q)) if weight is None else jnp.asarray(weight, dtype=jnp.float64)
+    phi = layout.models[m].phi
+    return np.asarray(_segment_information(phi, jnp.asarray(flat), layout, q, weight, m))
 
 
-def _predicted(layout, flat, info, m):
-    """Predicted sds of (b, c, d) and of the normal angle of constraint m."""
-    cov = np.linalg.inv(info)
-    sd = constraint_sd(layout, flat, cov)[m]
+def _predicted(jac, cov, layout, m):
+    """Predicted sds of (b, c, d) and of the normal angle of constraint ``m`` from the
+    covariance ``cov`` of the flat vector, by the delta method through ``jac``, the
+    Jacobian (m, 5, P) of every constraint's (b, c, d, e, f)."""
+    sd = np.sqrt(np.maximum(np.einsum("ip,pq,iq->i", jac[m, :3], cov, jac[m, :3]), 0.0))
     alpha = 2 * len(layout.vertices) + 2 * layout.edge_of[m] + 1
-    return sd[:3], math.sqrt(max(cov[alpha, alpha], 0.0))
+    return sd, math.sqrt(max(cov[alpha, alpha], 0.0))
 
 
 def _fmt(task, j, value):
@@ -172,6 +178,7 @@ def advise(result, constraints) -> dict[str, Advice]:
     info = fisher_information(layout, flat, task.length_scale)
     rate = data_rate(problem)
     params = np.asarray(constraint_params(layout, flat))
+    jac = np.asarray(jax.jacfwd(lambda x: constraint_params(layout, x))(jnp.asarray(flat)))
     noise_var = np.asarray(layout.noise_var)
     out = {}
     for name in constraints:
@@ -200,11 +207,15 @@ def advise(result, constraints) -> dict[str, Advice]:
                 path, residual = _path_on_surface(
                     model.phi, jnp.asarray(params[m]), jnp.asarray(desired), jnp.asarray(metric)
                 )
-                path, residual = np.asarray(path), np.asarray(residual)
+                path, residual = np.array(path), np.asarray(residual)
                 good = np.isfinite(path).all(axis=1) & (np.abs(residual) < 1e-9)
                 if good.sum() < PATH_SAMPLES // 2:
                     continue
-                per_sample = segment_information(layout, flat, m, path[good]) / good.sum()
+                # Samples off the surface count zero times (a finite stand-in keeps the
+                # shape, hence the compilation, the same for every path).
+                path[~good] = path[good][0]
+                info_path = segment_information(layout, flat, m, path, good.astype(float))
+                per_sample = info_path / good.sum()
                 segments[widen].append((variable, lo, hi, lo0, hi0, per_sample))
         best = None  # the candidate with the smallest worst ratio sd / tolerance
         advice = None
@@ -213,7 +224,7 @@ def advise(result, constraints) -> dict[str, Advice]:
             for seconds in DURATIONS:
                 for variable, lo, hi, lo0, hi0, per_sample in segments[widen]:
                     total = info + seconds * rate * per_sample
-                    sd, angle_sd = _predicted(layout, flat, total, m)
+                    sd, angle_sd = _predicted(jac, np.linalg.inv(total), layout, m)
                     worst = max(sd.max() / task.tolerance_length, angle_sd / task.tolerance_angle)
                     if best is None or worst < best[0]:
                         best = (worst, variable, lo, hi, seconds, sd, angle_sd)

@@ -23,13 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cspace_bayes.likelihood import (
-    Layout,
-    constraint_params,
-    constraint_sd,
-    state_covariance,
-    state_residual,
-)
+from cspace_bayes.likelihood import Layout, constraint_sd, whitened_residuals
 
 __all__ = ["KCRBound", "fisher_information", "kcr_bound"]
 
@@ -56,22 +50,17 @@ def fisher_information(layout: Layout, flat, length_scale: float) -> np.ndarray:
 
 @jax.jit
 def _information(x, layout: Layout):
-    """Σ_i H_iᵀ (G_i Σ G_iᵀ)⁻¹ H_i, the layout an argument (not a captured constant)."""
-    noise_var = jnp.asarray(layout.noise_var)
-    total = jnp.zeros((layout.size, layout.size))
-    for group in layout.groups:
-        phis = tuple(layout.models[k].phi for k in group.constraints)
+    """Σ_i H_iᵀ (G_i Σ G_iᵀ)⁻¹ H_i as JᵀJ, with J the Jacobian of the whitened residuals
+    whose factors L_i are held constant (so J stacks L_i⁻¹ H_i); the layout is an
+    argument, not a captured constant."""
 
-        def residual(q, x, phis=phis, group=group):
-            params = constraint_params(layout, x)
-            return state_residual(phis, [params[k] for k in group.constraints])(q)
+    def residuals(x):
+        return jnp.concatenate(
+            [jnp.ravel(e) for e in whitened_residuals(layout, x, hold_covariance=True)]
+        )
 
-        q = jnp.asarray(group.q)
-        h = jax.vmap(jax.jacfwd(residual, argnums=1), (0, None))(q, x)  # (n, k, P)
-        g = jax.vmap(jax.jacfwd(residual, argnums=0), (0, None))(q, x)  # (n, k, 4)
-        s = jnp.moveaxis(state_covariance(g, noise_var), -1, 0)  # (n, k, k)
-        total = total + jnp.einsum("nkp,nkq->pq", h, jnp.linalg.solve(s, h))
-    return total
+    jac = jax.jacfwd(residuals)(x)  # (N, P)
+    return jac.T @ jac
 
 
 def kcr_bound(layout: Layout, flat, length_scale: float) -> KCRBound:

@@ -285,32 +285,41 @@ def _whiten(r, s):
     return jnp.stack(out, axis=-1)
 
 
-def _group_whitened(phis, q, params, noise_var):
+def _held(s, hold: bool):
+    """``s`` held constant under differentiation when ``hold``."""
+    return jax.lax.stop_gradient(s) if hold else s
+
+
+def _group_whitened(phis, q, params, noise_var, hold=False):
     """Whitened residuals of one group from φ and JAX's ∂φ/∂q (any model)."""
     residual = state_residual(phis, params)
     r = jax.vmap(residual)(q)  # (n, k)
     g = jax.vmap(jax.jacfwd(residual))(q)  # (n, k, 4)
-    return _whiten(r.T, state_covariance(g, noise_var))
+    return _whiten(r.T, _held(state_covariance(g, noise_var), hold))
 
 
-def _batch_whitened(batch: Batch, betas_t, noise_var):
+def _batch_whitened(batch: Batch, betas_t, noise_var, hold=False):
     """The same from the precomputed moments; ``betas_t`` (5, m) per constraint."""
     k = batch.xi.shape[0]
     b = [batch.slot_betas(betas_t, j) for j in range(k)]  # (5, n) per slot
     r = jnp.stack([jnp.sum(batch.xi[j] * b[j], axis=0) for j in range(k)])
     g = jnp.stack([jnp.sum(batch.jac[j] * b[j][:, None], axis=0) for j in range(k)])
     s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
-    return _whiten(r, s)
+    return _whiten(r, _held(s, hold))
 
 
-def whitened_residuals(layout: Layout, flat):
+def whitened_residuals(layout: Layout, flat, hold_covariance: bool = False):
     """Whitened residuals :math:`L_i^{-1} r_i`, a list of (n, k) arrays.
 
     One array per group, in the order of ``layout.groups`` (general path), or one
     per batch of equal ``k`` (fast path).
 
     Their squares sum to :math:`\\sum_i r_i^\\top (G_i \\Sigma G_i^\\top)^{-1} r_i`; at the
-    truth each entry is N(0, 1) to first order.
+    truth each entry is N(0, 1) to first order. With ``hold_covariance`` the factor
+    :math:`L_i` (:math:`L_i L_i^\\top = G_i\\Sigma G_i^\\top`) is held constant under
+    differentiation, so that the Jacobian of the residuals is :math:`L_i^{-1} H_i`
+    (:math:`H_i = \\partial r_i/\\partial\\text{params}`) and its Gram matrix is the
+    Fisher information of :mod:`cspace_bayes.kcr`.
     """
     params = constraint_params(layout, flat)
     noise_var = jnp.asarray(layout.noise_var)
@@ -319,12 +328,14 @@ def whitened_residuals(layout: Layout, flat):
             [m.linear_form.beta_from_params(p) for m, p in zip(layout.models, params, strict=True)],
             axis=1,
         )
-        return [_batch_whitened(batch, betas_t, noise_var) for batch in layout.batches]
+        return [
+            _batch_whitened(batch, betas_t, noise_var, hold_covariance) for batch in layout.batches
+        ]
     out = []
     for group in layout.groups:
         phis = tuple(layout.models[k].phi for k in group.constraints)
         p = [params[k] for k in group.constraints]
-        out.append(_group_whitened(phis, jnp.asarray(group.q), p, noise_var))
+        out.append(_group_whitened(phis, jnp.asarray(group.q), p, noise_var, hold_covariance))
     return out
 
 

@@ -135,15 +135,17 @@ _objective_grad_hess = jax.jit(_gradient_and_hessian, static_argnums=2)
 
 
 #: Newton steps per phase, and the Newton decrement gᵀH⁻¹g/2 (in units of log
-#: density) that the search aims for: the remaining offset is then about 1e-4
-#: posterior sd, and the point reached does not depend on rounding. Along the long
+#: density) that the search aims for: the remaining offset is then about 1e-6
+#: posterior sd, and the point reached, and its Hessian, do not depend on rounding
+#: (at 1e-9, on the simulated spindle, g-5's Laplace sds still moved by 2 %: its
+#: posterior's curvature changes fast along its valley). Along the long
 #: curved valley of a poorly determined constraint Newton crawls; a trust region
 #: then takes over, for runs of at most ``TRUST_RUN`` steps, each followed by
 #: Newton again, and ``TRUST_STEPS`` in all.
 NEWTON_STEPS = 50
 TRUST_STEPS = 2000
 TRUST_RUN = 500
-NEWTON_DECREMENT = 1e-9
+NEWTON_DECREMENT = 1e-12
 #: Where the steps run out first, the mode counts as found when the decrement is
 #: below this: the Newton step is then under 0.015 posterior sd.
 FOUND_DECREMENT = 1e-4
