@@ -38,7 +38,7 @@ def spindle_map(spindle):
 
 @pytest.fixture(scope="session")
 def spindle_flags(spindle_map):
-    """The checks and advice of the map fit (about 30 s, so made once)."""
+    """The checks and advice of the map fit (about 10 s with its compilations, so made once)."""
     from cspace_bayes.diagnostics import check
 
     return check(spindle_map[1])
