@@ -116,7 +116,7 @@ def print_table(errors, bound, args):
         )
     if "misfit_states" in errors:
         per_seed = errors.groupby("seed").first()
-        restarted = per_seed.mode_search.str.contains("restart").sum()
+        restarted = per_seed.mode_search.str.contains("searched again").sum()
         misfit = per_seed.misfit_states.fillna("").astype(str).str.len().gt(0).sum()
         print(
             f"mode searched again (a state misfit): {restarted} seeds; a state still misfit: "

@@ -106,10 +106,13 @@ def test_at_the_truth_every_state_fits_as_the_noise_says():
     assert state_fit(layout, initial_flat(layout, TRUTH, 1.0)).mean_d2.max() < 1e-20
 
 
-def test_a_vertex_started_far_off_is_searched_again_from_the_prior_centre():
+def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # From j 2.7 m off (what FNS gave j-3 on seed 84 of the simulated spindle) the
     # mode search stops in a local mode with j 25 m away and state 66 misfit; the
-    # second search, j restarted at (0, 0), reaches the mode that the truth leads to.
+    # best point of the grid, the rest held, is near the truth, and the second
+    # search, j started there, reaches the mode that the truth leads to.
+    from cspace_bayes.fit import _grid_restart
+
     problem = three_data(0)
     layout = make_layout(problem)
     start = starting_estimates(problem)
@@ -120,8 +123,14 @@ def test_a_vertex_started_far_off_is_searched_again_from_the_prior_centre():
     assert list(table.state[table.misfit]) == ["66"]
     assert table.mean_d2.iloc[2] > 100 * MISFIT_RATIO
     assert private_features(layout, table) == ([1], [])  # vertex j only: edge 10 is b-10's too
+    moved = _grid_restart(layout, local.flat, [1], [], 1.0)
+    np.testing.assert_array_equal(np.delete(moved, [2, 3]), np.delete(local.flat, [2, 3]))
+    # The grid's best point (0.6, 0.0): d, which j's data fix, within half a grid step;
+    # c, along the floor, which a narrow sweep of θ leaves loose, within 0.2 m.
+    assert abs(moved[3] - J[2]) <= 0.05 and abs(moved[2] - J[1]) <= 0.2, moved[2:4]
     found, table = search_mode(layout, flat, 1.0)
-    assert "restarted with vertex j at the prior's centre (misfit 66)" in found.message
+    assert "; searched again with vertex j (misfit 66); moved on a grid: " in found.message
+    assert "kept: log posterior" in found.message
     assert not table.misfit.any()
     best = find_mode(layout, initial_flat(layout, TRUTH, 1.0), 1.0)
     np.testing.assert_allclose(found.flat, best.flat, atol=1e-7)
@@ -129,15 +138,16 @@ def test_a_vertex_started_far_off_is_searched_again_from_the_prior_centre():
 
 def test_a_wrong_contact_label_warns_and_flags_the_state():
     # 40 wall samples labelled as floor contact: no mode explains state 8, and the
-    # compromise that vertex b makes leaves state 9 misfit too. A second search, with
-    # vertex b and edge 8 (the misfit constraints' own) at the prior's centre, finds no
-    # better mode; the fit warns and the flags say which states.
+    # compromise that vertex b makes leaves state 9 misfit too. Searched again, with
+    # vertex b and edge 8 (the misfit constraints' own) moved on a grid or to the
+    # prior's centre, it finds no better mode; the fit warns and the flags say which
+    # states.
     problem = three_data(0, mislabelled=40)
     with pytest.warns(MisfitWarning, match=r"does not explain state 8 \(b-10\): mean"):
         result = fit(problem, "map")
     assert list(result.state_fit.state[result.state_fit.misfit]) == ["8", "9"]
-    assert "a restart with vertex b, edge 8 at the prior's centre" in result.mode.message
-    assert result.mode.message.endswith("found no better mode")
+    assert "searched again with vertex b, edge 8 (misfit 8, 9)" in result.mode.message
+    assert result.mode.message.endswith("kept: the first")
     flags = check(result).set_index("constraint")
     for name, state in (("b-10", "8"), ("b-8", "9")):
         assert flags.loc[name, "status"] in ("not_converged", "needs_more_demonstration")
@@ -154,7 +164,7 @@ def test_a_good_fit_is_not_called_misfit(spindle_map):
     table = result.state_fit
     assert len(table) == 16 and not table.misfit.any()
     assert table.mean_d2.between(0.7, 1.3).all(), table
-    assert "restart" not in result.mode.message
+    assert "searched again" not in result.mode.message
 
 
 def test_the_command_line_prints_the_misfit_and_writes_it_into_the_flags(tmp_path, capsys):

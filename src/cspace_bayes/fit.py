@@ -9,6 +9,7 @@ then either the Laplace standard deviations (``map``) or NUTS from the mode
 
 from __future__ import annotations
 
+import functools
 import warnings
 from statistics import NormalDist
 
@@ -58,20 +59,54 @@ def starting_estimates(problem: Problem) -> np.ndarray:
     return start
 
 
+#: The grids over which :func:`search_mode` restarts a misfit feature: lengths over
+#: ±2 prior scales in steps of a tenth, normal angles every 5°.
+RESTART_LENGTHS = np.linspace(-2.0, 2.0, 41)
+RESTART_ANGLES = np.radians(np.arange(-180, 180, 5))
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _objectives(candidates, layout: Layout, length_scale: float):
+    """The negative log posterior of each row of ``candidates``, 64 rows at a time."""
+    return jax.lax.map(lambda x: -log_posterior(layout, x, length_scale), candidates, batch_size=64)
+
+
+def _grid_restart(layout: Layout, flat, vertices, edges, length_scale: float) -> np.ndarray:
+    """``flat`` with each listed vertex's (c, d), then each edge's (b, α), moved to the
+    best point of a grid (the rest held): see :data:`RESTART_LENGTHS`."""
+    x = np.array(flat, dtype=np.float64)
+    nv = len(layout.vertices)
+    lengths = RESTART_LENGTHS * length_scale
+    slots = [(2 * v, np.meshgrid(lengths, lengths, indexing="ij")) for v in vertices]
+    slots += [(2 * nv + 2 * e, np.meshgrid(lengths, RESTART_ANGLES, indexing="ij")) for e in edges]
+    for first, (u, w) in slots:
+        candidates = np.tile(x, (u.size, 1))
+        candidates[:, first], candidates[:, first + 1] = u.ravel(), w.ravel()
+        values = np.array(_objectives(jnp.asarray(candidates), layout, length_scale))
+        values[~np.isfinite(values)] = np.inf
+        x[first : first + 2] = candidates[np.argmin(values), first : first + 2]
+    return x
+
+
 def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.DataFrame]:
     """The posterior mode from ``start``, searched again where it leaves a state misfit.
 
     After :func:`~cspace_bayes.posterior.find_mode`, :func:`~cspace_bayes.misfit.state_fit`
     tests whether the mode explains every state's data. Where some state is misfit,
-    the search runs again from ``start`` with the features that only misfit
-    states' constraints use put at the prior's centre (lengths 0, normals kept);
-    the higher of the two modes is kept. (Restarting from the mode found instead
-    does not work: there the misfit feature has already pulled the features it
-    shares with well-fitted constraints into a compromise.) This
-    catches a local mode left by a start far off: on seed 84 of the simulated
-    spindle, FNS put j-3's vertex 2.7 m away and the mode found left state 66 at a
-    mean squared distance of 288 (log posterior −11 030); the second search reached
-    the mode that the truth leads to (−4 674).
+    the search runs twice more from ``start``, with each feature that only misfit
+    states' constraints use moved (1) to the best point of a grid (a vertex's (c, d)
+    over ±2 prior scales, an edge's offset likewise and its normal every 5°), the
+    rest held at the mode found, and (2) to the prior's centre (lengths 0, normals
+    kept); the highest of the three modes is kept. This catches a local mode left
+    by a start far off: on seed 23 of the simulated spindle FNS put j-3's vertex 3 m
+    away and the mode found had it 12 m away, states 66 and 61 misfit (log posterior
+    −6 671); the grid put it at (0.4, 0.0) m and the search from there reached the
+    mode that a start at the truth leads to (−4 605), where the one from the prior's
+    centre reached another local mode (−10 887). On seed 88 it was the other way
+    round (the grid's −4 802 against the centre's −4 799, the truth's), since the
+    poorly determined constraints' valleys hold local modes of their own. (A
+    restart from the mode found, with only the misfit features moved, keeps the
+    compromise that they have pulled their neighbours into.)
 
     Returns the mode and its :func:`~cspace_bayes.misfit.state_fit` table.
     """
@@ -80,30 +115,36 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
     vertices, edges = private_features(layout, table)
     if not table.misfit.any() or not (vertices or edges):
         return found, table
-    restart = np.array(start, dtype=np.float64)
-    nv = len(layout.vertices)
-    for v in vertices:
-        restart[2 * v : 2 * v + 2] = 0.0
-    for e in edges:
-        restart[2 * nv + 2 * e] = 0.0
-    again = find_mode(layout, restart, length_scale)
-    before, after = (
-        float(log_posterior(layout, jnp.asarray(x), length_scale)) for x in (found.flat, again.flat)
-    )
+    slots = [2 * v for v in vertices] + [2 * len(layout.vertices) + 2 * e for e in edges]
+    moved = _grid_restart(layout, found.flat, vertices, edges, length_scale)
+    centre = np.array(found.flat)
+    for first in slots:
+        centre[first] = 0.0  # a vertex at (0, 0), an edge's offset 0 with its normal kept
+        if first < 2 * len(layout.vertices):
+            centre[first + 1] = 0.0
     names = [f"vertex {layout.vertices[v].name}" for v in vertices]
     names += [f"edge {layout.edges[e].name}" for e in edges]
     states = ", ".join(table.state[table.misfit])
-    if not after > before:
-        message = f"; a restart with {', '.join(names)} at the prior's centre (misfit {states}) "
-        return found._replace(message=found.message + message + "found no better mode"), table
-    message = (
-        f"; restarted with {', '.join(names)} at the prior's centre (misfit {states}): "
-        f"log posterior {before:.6g} -> {after:.6g}; then {again.message}"
+
+    def objective(mode):
+        return -float(log_posterior(layout, jnp.asarray(mode.flat), length_scale))
+
+    best, message = found, f"; searched again with {', '.join(names)} (misfit {states})"
+    evaluations = found.evaluations
+    for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
+        restart = np.array(start, dtype=np.float64)
+        for first in slots:
+            restart[first : first + 2] = point[first : first + 2]
+        again = find_mode(layout, restart, length_scale)
+        evaluations += again.evaluations
+        message += f"; {how}: log posterior {-objective(again):.6g} ({again.message})"
+        if objective(again) < objective(best):
+            best = again
+    message = f"{found.message} (log posterior {-objective(found):.6g}){message}; kept: " + (
+        "the first" if best is found else f"log posterior {-objective(best):.6g}"
     )
-    again = again._replace(
-        message=found.message + message, evaluations=found.evaluations + again.evaluations
-    )
-    return again, state_fit(layout, again.flat)
+    best = best._replace(message=message, evaluations=evaluations)
+    return best, table if best is found else state_fit(layout, best.flat)
 
 
 def fit(
