@@ -2,7 +2,8 @@
 
 Run: .venv/bin/python benchmarks/posterior_accuracy.py [--seeds 20] [--method map|nuts]
     [--mode joint|independent] [--chains 4 --draws 1000 --warmup 1000 --max-tree-depth 10]
-    [--save rows.csv]  (rows written after every seed; --from-csv rows.csv prints them)
+    [--only 3,17] [--save rows.csv]  (rows written after every seed; --from-csv rows.csv
+    prints them)
 
 For each noise seed (one set of true paths): fit, compare with truth.csv. Prints per
 constraint: RMSE of the estimate (b, c, d in mm; the normal angle in degrees) beside
@@ -32,6 +33,7 @@ def main():
     parser.add_argument("--draws", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=1000)
     parser.add_argument("--max-tree-depth", type=int, default=10)
+    parser.add_argument("--only", help="comma-separated seeds to run instead of 0..seeds-1")
     parser.add_argument("--save", help="CSV to write the per-seed rows to, after every seed")
     parser.add_argument("--from-csv", help="print the table of rows saved by --save; no fitting")
     args = parser.parse_args()
@@ -54,7 +56,8 @@ def main():
         print_table(pd.read_csv(args.from_csv), bound, args)
         return
     rows = []
-    for seed in range(args.seeds):
+    seeds = [int(x) for x in args.only.split(",")] if args.only else range(args.seeds)
+    for seed in seeds:
         sim = measure(paths, seed)
         problem = build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
         truth = sim.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
@@ -117,7 +120,7 @@ def print_table(errors, bound, args):
     if "misfit_states" in errors:
         per_seed = errors.groupby("seed").first()
         restarted = per_seed.mode_search.str.contains("searched again").sum()
-        misfit = per_seed.misfit_states.fillna("").astype(str).str.len().gt(0).sum()
+        misfit = per_seed.misfit_states.map(lambda v: isinstance(v, str) and v != "").sum()
         print(
             f"mode searched again (a state misfit): {restarted} seeds; a state still misfit: "
             f"{misfit} seeds; largest mean squared distance of a state: median "
