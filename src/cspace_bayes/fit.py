@@ -127,7 +127,7 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
     states = ", ".join(table.state[table.misfit])
 
     def objective(mode):
-        return -float(log_posterior(layout, jnp.asarray(mode.flat), length_scale))
+        return float(_objectives(jnp.asarray(mode.flat)[None], layout, length_scale)[0])
 
     best, message = found, f"; searched again with {', '.join(names)} (misfit {states})"
     evaluations = found.evaluations

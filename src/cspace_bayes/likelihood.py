@@ -364,7 +364,7 @@ def squared_distances(layout: Layout, flat) -> list[np.ndarray]:
     At the truth, to first order, a sample of a ``k``-constraint state gives a
     :math:`\chi^2_k` variate.
     """
-    terms = [np.asarray(-2.0 * t) for t in log_likelihood(layout, jnp.asarray(flat), True)]
+    terms = [np.asarray(t) for t in _squared_terms(layout, jnp.asarray(flat))]
     if layout.batches is None:
         return terms
     out = [None] * len(layout.groups)
@@ -375,3 +375,9 @@ def squared_distances(layout: Layout, flat) -> list[np.ndarray]:
             out[i] = term[start : start + n]
             start += n
     return out
+
+
+@jax.jit
+def _squared_terms(layout: Layout, flat):
+    """−2 × the per-sample log-likelihood terms, compiled (one pass, not op by op)."""
+    return [-2.0 * t for t in log_likelihood(layout, flat, per_sample=True)]
