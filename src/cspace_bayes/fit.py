@@ -138,7 +138,7 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
         again = find_mode(layout, restart, length_scale)
         evaluations += again.evaluations
         message += f"; {how}: log posterior {-objective(again):.6g} ({again.message})"
-        if objective(again) < objective(best):
+        if objective(again) < objective(best) - 1e-6:  # higher, beyond rounding
             best = again
     message = f"{found.message} (log posterior {-objective(found):.6g}){message}; kept: " + (
         "the first" if best is found else f"log posterior {-objective(best):.6g}"
