@@ -1,6 +1,6 @@
 """Which constraints are determined well enough, and which fits did not converge.
 
-Two kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
+Three kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
 
 * **convergence** (``nuts`` only), with ArviZ's figures: R-hat above
   :data:`RHAT_MAX`, bulk or tail ESS below :data:`ESS_MIN`, any divergent
@@ -9,17 +9,17 @@ Two kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
 * **determination** (``map`` and ``nuts``): the sd of b, c or d above the task's
   ``tolerance.length``, the sd of the normal direction atan2(f, e) above
   ``tolerance.angle`` (its sd is √(sd(e)² + sd(f)²) to first order), or a posterior
-  sd of b, c or d above half the prior's (the data barely moved the prior).
-
+  sd of b, c or d above half the prior's (the data barely moved the prior);
 * **fit** (``map`` and ``nuts``): a state holding the constraint whose data the
   mode does not explain (:mod:`cspace_bayes.misfit`): the fit did not reach a
   model of those data (a local mode), or the label or the noise is wrong.
 
 A constraint failing a determination check is ``needs_more_demonstration`` (more
 data is the fix; convergence and fit figures are listed in its reasons too), else
-one failing a convergence or a fit check is ``not_converged``, else ``ok``. ``reasons`` also
-gives the range of every configuration variable over the constraint's data set,
-and ``advice`` what to demonstrate next (:mod:`cspace_bayes.advice`).
+one failing a convergence or a fit check is ``not_converged``, else ``ok``.
+``reasons`` also gives the range of every configuration variable over the
+constraint's data set, and ``advice`` what to demonstrate next
+(:mod:`cspace_bayes.advice`).
 """
 
 from __future__ import annotations
