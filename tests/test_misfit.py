@@ -1,6 +1,6 @@
 """The chi-squared test of each state's fit, and the second mode search that it triggers."""
 
-import math
+import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
@@ -17,7 +17,7 @@ from cspace_bayes.likelihood import log_likelihood, make_layout, squared_distanc
 from cspace_bayes.misfit import MISFIT_RATIO, private_features, state_fit
 from cspace_bayes.models import MODELS
 from cspace_bayes.posterior import find_mode, initial_flat
-from cspace_bayes.task import Constraint, Feature, Task
+from cspace_bayes.task import Constraint, Feature
 from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
 
 # A second body vertex j on the floor (edge 10, shared with b-10), seen in its own
@@ -28,22 +28,13 @@ TRUTH = np.array([FLOOR, WALL, J])
 
 def three_task():
     task = small_task()
-    constraints = dict(task.constraints)
-    constraints["j-10"] = Constraint(
-        "j-10",
-        MODELS["body_vertex_edge"],
-        Feature("body", "vertex", "j"),
-        task.constraints["b-10"].edge,
-    )
-    return Task(
+    vertex_j = Feature("body", "vertex", "j")
+    j10 = Constraint("j-10", MODELS["body_vertex_edge"], vertex_j, task.constraints["b-10"].edge)
+    return dataclasses.replace(
+        task,
         name="three-surfaces",
-        angle_unit="rad",
-        noise_sd=NOISE,
-        tolerance_length=0.002,
-        tolerance_angle=math.radians(1.0),
-        constraints=constraints,
+        constraints={**task.constraints, "j-10": j10},
         states={**task.states, "66": ("j-10",)},
-        length_scale=1.0,
     )
 
 
