@@ -126,9 +126,6 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
     names += [f"edge {layout.edges[e].name}" for e in edges]
     states = ", ".join(table.state[table.misfit])
 
-    def objective(mode):
-        return float(_objectives(jnp.asarray(mode.flat)[None], layout, length_scale)[0])
-
     best, message = found, f"; searched again with {', '.join(names)} (misfit {states})"
     evaluations = found.evaluations
     for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
@@ -137,11 +134,11 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
             restart[first : first + 2] = point[first : first + 2]
         again = find_mode(layout, restart, length_scale)
         evaluations += again.evaluations
-        message += f"; {how}: log posterior {-objective(again):.6g} ({again.message})"
-        if objective(again) < objective(best) - 1e-6:  # higher, beyond rounding
+        message += f"; {how}: log posterior {again.log_posterior:.6g} ({again.message})"
+        if again.log_posterior > best.log_posterior + 1e-6:  # higher, beyond rounding
             best = again
-    message = f"{found.message} (log posterior {-objective(found):.6g}){message}; kept: " + (
-        "the first" if best is found else f"log posterior {-objective(best):.6g}"
+    message = f"{found.message} (log posterior {found.log_posterior:.6g}){message}; kept: " + (
+        "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
     )
     best = best._replace(message=message, evaluations=evaluations)
     return best, table if best is found else state_fit(layout, best.flat)

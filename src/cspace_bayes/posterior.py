@@ -93,13 +93,15 @@ def initial_flat(layout: Layout, params: np.ndarray, length_scale: float) -> np.
 
 
 class Mode(NamedTuple):
-    """The posterior mode: flat vector, its Hessian, and how the optimiser ended."""
+    """The posterior mode: flat vector, its Hessian, how the optimiser ended, and the
+    log posterior density there (unnormalised, as :func:`log_posterior`)."""
 
     flat: np.ndarray
     hessian: np.ndarray  # of the negative log posterior
     success: bool
     message: str
     evaluations: int
+    log_posterior: float
 
 
 def _residuals(flat, layout: Layout, length_scale: float):
@@ -287,6 +289,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
         success=converged,
         message=message,
         evaluations=int(result.nfev) + newton + trust,
+        log_posterior=-f,
     )
 
 
