@@ -1,7 +1,7 @@
 """Where the time of a NUTS fit of the simulated spindle task goes.
 
 Run: .venv/bin/python benchmarks/nuts_speed.py [--seed 0] [--iterations 100]
-     [--max-tree-depth 6] [--xla-default]
+     [--max-tree-depth 6] [--xla-default] [--blocks one|auto]
 
 Prints, for the simulated task (joint mode):
 
@@ -33,6 +33,13 @@ def main():
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--max-tree-depth", type=int, default=6)
     parser.add_argument("--xla-default", action="store_true")
+    parser.add_argument(
+        "--blocks",
+        choices=("one", "auto"),
+        default="one",
+        help="one NUTS over every parameter (the default here), or the loose features in a "
+        "block of their own as fit does (cspace_bayes.sampling)",
+    )
     args = parser.parse_args()
     if args.xla_default:
         os.environ["XLA_FLAGS"] = ""  # JAX's backend has not started yet
@@ -48,14 +55,8 @@ def main():
     from cspace_bayes.data import demonstrations_from_frame
     from cspace_bayes.fit import starting_estimates
     from cspace_bayes.likelihood import make_layout
-    from cspace_bayes.posterior import (
-        Whitening,
-        _log_density_y,
-        find_mode,
-        initial_flat,
-        run_nuts,
-        whitening,
-    )
+    from cspace_bayes.posterior import find_mode, initial_flat
+    from cspace_bayes.sampling import _log_density_y, coordinates, run_nuts, whitening
     from cspace_bayes.simulate import simulate_spindle
 
     sim = simulate_spindle(seed=args.seed)
@@ -74,11 +75,10 @@ def main():
     start = clock("starting estimates", lambda: starting_estimates(problem))
     flat = initial_flat(layout, start, scale)
     mode = clock("mode (compilation included)", lambda: find_mode(layout, flat, scale))
-    white = whitening(layout, mode, scale)
-    white = Whitening(*(jnp.asarray(a) for a in white))
+    white = whitening(coordinates(layout, mode, scale), (np.arange(layout.size),), scale)
 
     def potential(z, layout, white):
-        return -_log_density_y(layout, white.y0 + white.chol @ z, white.alpha0, scale)
+        return -_log_density_y(layout, white.y0 + white.chols[0] @ z, white.alpha0, scale)
 
     one = jax.jit(jax.value_and_grad(potential))
     four = jax.jit(jax.vmap(jax.value_and_grad(potential), in_axes=(0, None, None)))
@@ -106,6 +106,7 @@ def main():
             draws=it,
             warmup=it,
             max_tree_depth=args.max_tree_depth,
+            loose=None if args.blocks == "auto" else (),
         )
         wall = time.perf_counter() - t
         lockstep = int(samples.stats["n_steps"].max(axis=0).sum())

@@ -266,3 +266,11 @@ def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
     assert result.sd[1 - b8, :3].max() < 0.01  # the widely swept floor stays determined
     flags = check(result).set_index("constraint")
     assert flags.loc["b-8", "status"] == "needs_more_demonstration"
+    if method == "nuts":
+        # b-8's posterior is a curved valley: its features are sampled in a block of their
+        # own (cspace_bayes.sampling), whose statistics travel beside the main block's.
+        attrs = result.posterior.posterior.attrs
+        assert attrs["loose_constraints"] == "b-8"
+        assert attrs["loose_features"] == "vertex b-8:b, edge b-8:8"
+        assert "loose_diverging" in result.posterior.sample_stats
+        assert "in the block of" not in flags.loc["b-10", "reasons"]

@@ -5,7 +5,9 @@ Three kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
 * **convergence** (``nuts`` only), with ArviZ's figures: R-hat above
   :data:`RHAT_MAX`, bulk or tail ESS below :data:`ESS_MIN`, any divergent
   transition, E-BFMI below :data:`BFMI_MIN` in any chain; divergences and E-BFMI
-  belong to the whole run, so they count against every constraint;
+  belong to the whole run, so they count against every constraint, except those
+  of the block of loose features (:mod:`cspace_bayes.sampling`), which count
+  against the constraints that use them;
 * **determination** (``map`` and ``nuts``): the sd of b, c or d above the task's
   ``tolerance.length``, the sd of the normal direction atan2(f, e) above
   ``tolerance.angle`` (its sd is √(sd(e)² + sd(f)²) to first order), or a posterior
@@ -57,23 +59,38 @@ def _ranges(result: FitResult, m: int) -> str:
     return "range of data: " + ", ".join(parts)
 
 
-def _run_figures(result: FitResult) -> list[str]:
-    """Divergences and E-BFMI: properties of the whole run."""
-    if result.method != "nuts":
-        return []
+def _block_figures(posterior, prefix: str, where: str) -> list[str]:
+    """Divergences and E-BFMI of one NUTS block (``prefix`` of its statistics)."""
     import arviz as az
 
     out = []
-    divergent = int(result.posterior.sample_stats["diverging"].sum())
+    divergent = int(posterior.sample_stats[f"{prefix}diverging"].sum())
     if divergent:
-        out.append(f"{divergent} divergent transitions")
-    bfmi = np.asarray(az.bfmi(result.posterior)["energy"]).ravel()
+        out.append(f"{divergent} divergent transitions{where}")
+    bfmi = np.asarray(az.bfmi(posterior, var_names=f"{prefix}energy")[f"{prefix}energy"]).ravel()
     low = bfmi[bfmi < BFMI_MIN]
     if low.size:
-        out.append(
-            f"E-BFMI {', '.join(f'{v:.2f}' for v in low)} < {BFMI_MIN} in {low.size} chain(s)"
-        )
+        values = ", ".join(f"{v:.2f}" for v in low)
+        out.append(f"E-BFMI {values} < {BFMI_MIN} in {low.size} chain(s){where}")
     return out
+
+
+def _run_figures(result: FitResult) -> dict[str, list[str]]:
+    """Divergences and E-BFMI per constraint: properties of the whole run, except
+    that the block of loose features (:mod:`cspace_bayes.sampling`) counts only
+    against the constraints that use them."""
+    if result.method != "nuts":
+        return {}
+    posterior = result.posterior
+    run = _block_figures(posterior, "", "")
+    attrs = posterior.posterior.attrs
+    loose = [c for c in attrs.get("loose_constraints", "").split(", ") if c]
+    figures = {name: list(run) for name in result.constraints}
+    if loose:
+        where = f" in the block of {attrs['loose_features']}"
+        for name in loose:
+            figures[name] += _block_figures(posterior, "loose_", where)
+    return figures
 
 
 def _misfits(result: FitResult, m: int) -> list[str]:
@@ -102,7 +119,7 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     summary = result.summary()
     rows = []
     for m, name in enumerate(result.constraints):
-        undetermined, unconverged = [], list(run)
+        undetermined, unconverged = [], list(run.get(name, []))
         if result.sd is not None:
             sd = result.sd[m]
             for j, p in enumerate("bcd"):

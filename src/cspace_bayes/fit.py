@@ -35,10 +35,10 @@ from cspace_bayes.posterior import (
     initial_flat,
     laplace_cov,
     log_posterior,
-    run_nuts,
 )
 from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
+from cspace_bayes.sampling import run_nuts
 from cspace_bayes.tls import fit_tls
 
 __all__ = ["METHODS", "MODES", "fit", "search_mode", "starting_estimates", "undetermined"]
@@ -171,7 +171,7 @@ def fit(
         constraints together; ``independent`` fits each constraint on its own
         data set, as the paper does.
     seed, chains, draws, warmup, max_tree_depth, chain_method
-        Settings of ``nuts`` (see :func:`cspace_bayes.posterior.run_nuts`); ``seed``
+        Settings of ``nuts`` (see :func:`cspace_bayes.sampling.run_nuts`); ``seed``
         makes a run repeatable.
     progress : bool
         Show numpyro's progress bar while sampling.
@@ -254,7 +254,15 @@ def fit(
     )
     draws_ = np.array(samples.params)
     draws_[:, :, flips] = flip(draws_[:, :, flips])
-    posterior = _datatree(problem, draws_, samples.stats, method="nuts", mode=mode, seed=seed)
+    posterior = _datatree(
+        problem,
+        draws_,
+        samples.stats,
+        method="nuts",
+        mode=mode,
+        seed=seed,
+        loose=(samples.loose_features, samples.loose_constraints),
+    )
     stats = _posterior_stats(posterior, problem.constraints)
     return _warn_undetermined(
         FitResult(
@@ -315,12 +323,16 @@ def laplace_draws(layout, flat, cov, *, seed: int, n: int = LAPLACE_DRAWS) -> np
     return np.array(params)[None]
 
 
-def _datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: int):
+def _datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: int, loose=((), ())):
     """The ArviZ DataTree of SPEC §3: posterior ``b c d e f``, dims (chain, draw, constraint).
 
     For ``map`` the "posterior" holds draws of the Laplace approximation (one
     chain, no sampler statistics), so that every fit with an uncertainty leaves
-    draws for :mod:`cspace_bayes.denoise`.
+    draws for :mod:`cspace_bayes.denoise`. For ``nuts`` the posterior's attributes
+    ``loose_features`` and ``loose_constraints`` name, comma-separated, the features
+    sampled in a block of their own and the constraints that use them (empty when
+    none; :mod:`cspace_bayes.sampling`), whose sampler statistics are the
+    ``loose_*`` variables of ``sample_stats``.
     """
     import arviz as az
 
@@ -352,6 +364,14 @@ def _datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: i
                 "mode": mode,
                 "seed": seed,
                 "task": problem.task.name,
+                **(
+                    {
+                        "loose_features": ", ".join(loose[0]),
+                        "loose_constraints": ", ".join(loose[1]),
+                    }
+                    if method == "nuts"
+                    else {}
+                ),
             }
         },
     )

@@ -1,4 +1,4 @@
-r"""Priors, the posterior mode with Laplace standard deviations, and NUTS.
+r"""Priors, and the posterior mode with Laplace standard deviations.
 
 Priors (weakly informative, on the task's length scale :math:`L`,
 ``[prior] length_scale`` in the task file, default 1 m):
@@ -9,31 +9,23 @@ Priors (weakly informative, on the task's length scale :math:`L`,
     \alpha \text{ uniform on the circle per edge}.
 
 The mode is found by least squares on the whitened residuals from a
-noise-aware algebraic start (:mod:`cspace_bayes.fns`); NUTS (numpyro) then
-samples in coordinates whitened by the Laplace covariance at the mode, with the
-normal's angle mapped onto the half-circle around the mode's (see
-:class:`Whitening`), so the sign symmetry :math:`(b, e, f) \to (-b, -e, -f)`
-cannot split the chains.
+noise-aware algebraic start (:mod:`cspace_bayes.fns`), then Newton and
+trust-region steps (:func:`find_mode`); NUTS starts there
+(:mod:`cspace_bayes.sampling`).
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import numpyro
-import numpyro.distributions as dist
-from numpyro.distributions import constraints
-from numpyro.infer import MCMC, NUTS
 from scipy.optimize import least_squares, minimize
 
 from cspace_bayes.likelihood import (
     Layout,
-    constraint_params,
     constraint_sd,
     log_likelihood,
     whitened_residuals,
@@ -41,15 +33,11 @@ from cspace_bayes.likelihood import (
 
 __all__ = [
     "Mode",
-    "Samples",
-    "Whitening",
     "find_mode",
     "initial_flat",
     "laplace_cov",
     "log_posterior",
-    "run_nuts",
-    "whitened_model",
-    "whitening",
+    "log_prior",
 ]
 
 
@@ -334,155 +322,3 @@ def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
     cov = (vectors / values) @ vectors.T
     cov = 0.5 * (cov + cov.T)
     return cov, constraint_sd(layout, mode.flat, cov)
-
-
-class Whitening(NamedTuple):
-    r"""Coordinates in which the posterior is close to N(0, I): :math:`y = y_0 + L z`.
-
-    :math:`y = (c, d \text{ per vertex}; b, w \text{ per edge})` with the normal angle
-    :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w`, so each line has exactly one
-    normal within a quarter-turn of the mode's :math:`\alpha_0` (the sign symmetry
-    cannot split chains) and the uniform prior on lines becomes the density
-    :math:`\propto 1 - \tanh^2 w`. :math:`L` is the Cholesky factor of the inverse
-    Hessian of :math:`-\log p(y)` at the mode (the Laplace covariance).
-    """
-
-    y0: np.ndarray
-    chol: np.ndarray
-    alpha0: np.ndarray
-
-
-def _flat_from_y(layout: Layout, y, alpha0):
-    nv = len(layout.vertices)
-    edge = y[2 * nv :].reshape(-1, 2)
-    alpha = alpha0 + 0.5 * math.pi * jnp.tanh(edge[:, 1])
-    return layout.join(y[: 2 * nv].reshape(nv, 2), edge[:, 0], alpha)
-
-
-def _log_density_y(layout: Layout, y, alpha0, length_scale):
-    nv = len(layout.vertices)
-    w = y[2 * nv :].reshape(-1, 2)[:, 1]
-    jacobian = jnp.sum(jnp.log1p(-(jnp.tanh(w) ** 2)))
-    return log_posterior(layout, _flat_from_y(layout, y, alpha0), length_scale) + jacobian
-
-
-# Jitted, so that NUTS traces and batches the density once rather than at every use.
-_log_density_y_jit = jax.jit(_log_density_y, static_argnums=3)
-
-_density_hess = jax.jit(
-    jax.hessian(lambda y, layout, alpha0, scale: -_log_density_y(layout, y, alpha0, scale)),
-    static_argnums=3,
-)
-
-
-def whitened_model(layout: Layout, white: Whitening, length_scale: float):
-    r"""The posterior as a numpyro model in whitened coordinates ``z`` (see :class:`Whitening`).
-
-    ``z`` has an improper flat base measure and the whole log density enters as
-    one ``numpyro.factor``; the data travel in ``layout``, a model argument.
-    """
-    z = numpyro.sample(
-        "z", dist.ImproperUniform(constraints.real_vector, (), event_shape=(layout.size,))
-    )
-    y = white.y0 + white.chol @ z
-    numpyro.factor("log_density", _log_density_y_jit(layout, y, white.alpha0, length_scale))
-
-
-def whitening(layout: Layout, mode: Mode, length_scale: float) -> Whitening:
-    """The whitening of the posterior at its mode (see :class:`Whitening`)."""
-    nv = len(layout.vertices)
-    _, _, alpha0 = layout.split(jnp.asarray(mode.flat))
-    alpha0 = np.asarray(alpha0)
-    y0 = np.asarray(mode.flat).copy()
-    y0[2 * nv + 1 :: 2] = 0.0
-    hessian = _density_hess(jnp.asarray(y0), layout, jnp.asarray(alpha0), length_scale)
-    hessian = np.asarray(hessian)
-    values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
-    # A mode not fully converged can leave a direction of negative curvature; the
-    # prior bounds every length, so its precision 1/L² is the floor used there.
-    values = np.maximum(values, 1.0 / length_scale**2)
-    cov = (vectors / values) @ vectors.T
-    return Whitening(y0=y0, chol=np.linalg.cholesky(cov), alpha0=alpha0)
-
-
-class Samples(NamedTuple):
-    """Draws of every constraint's parameters and NUTS's per-draw statistics."""
-
-    params: np.ndarray  # (chain, draw, m, 5)
-    stats: dict  # name -> (chain, draw)
-
-
-@jax.jit
-def _draw_params(z, layout: Layout, white: Whitening):
-    """Every constraint's (b, c, d, e, f) (chain, draw, m, 5) from whitened draws z."""
-
-    def one(z):
-        flat = _flat_from_y(layout, white.y0 + white.chol @ z, white.alpha0)
-        return constraint_params(layout, flat)
-
-    return jax.vmap(jax.vmap(one))(z)
-
-
-def run_nuts(
-    layout: Layout,
-    mode: Mode,
-    length_scale: float,
-    *,
-    seed: int,
-    chains: int,
-    draws: int,
-    warmup: int,
-    max_tree_depth: int = 10,
-    chain_method: str = "vectorized",
-    progress: bool = False,
-) -> Samples:
-    """Sample the posterior with numpyro's NUTS in whitened coordinates, from the mode.
-
-    Every chain starts at the mode; the dense mass matrix is adapted from the
-    identity, which the whitening makes a good first guess. ``max_tree_depth``
-    bounds a trajectory at 2**depth leapfrog steps (numpyro's default, 10).
-
-    ``chain_method`` is numpyro's: ``"vectorized"`` (the default) runs the chains
-    in lockstep on one device; ``"parallel"`` runs one chain per host device,
-    which needs ``jax.local_device_count() >= chains`` (set the XLA host device
-    count before JAX starts; otherwise this falls back to ``"vectorized"``).
-    Measured here (jax 0.12.1, numpyro 0.22, CPU): with chains on several host
-    devices the process's memory grew by about 250 kB per leapfrog step and
-    chain, so the default run of the simulated spindle (4 × 2000 iterations)
-    was killed at 24 GB; vectorized chains stay near 1 GB.
-    """
-    white = whitening(layout, mode, length_scale)
-    white = Whitening(*(jnp.asarray(a) for a in white))
-    kernel = NUTS(whitened_model, dense_mass=True, max_tree_depth=max_tree_depth)
-    method = chain_method
-    if method == "parallel" and jax.local_device_count() < chains:
-        method = "vectorized"
-    mcmc = MCMC(
-        kernel,
-        num_warmup=warmup,
-        num_samples=draws,
-        num_chains=chains,
-        chain_method=method,
-        progress_bar=progress,
-    )
-    shape = (chains, layout.size) if chains > 1 else (layout.size,)
-    with warnings.catch_warnings():
-        # numpyro warns when chains outnumber devices; "vectorized" is then chosen on purpose.
-        warnings.filterwarnings("ignore", message="There are not enough devices")
-        mcmc.run(
-            jax.random.PRNGKey(seed),
-            layout,
-            white,
-            length_scale,
-            init_params={"z": jnp.zeros(shape)},
-            extra_fields=("diverging", "energy", "num_steps", "accept_prob"),
-        )
-    params = _draw_params(mcmc.get_samples(group_by_chain=True)["z"], layout, white)
-    extra = mcmc.get_extra_fields(group_by_chain=True)
-    stats = {
-        "diverging": np.asarray(extra["diverging"]),
-        "energy": np.asarray(extra["energy"]),
-        "n_steps": np.asarray(extra["num_steps"]),
-        "acceptance_rate": np.asarray(extra["accept_prob"]),
-    }
-    return Samples(params=np.asarray(params), stats=stats)

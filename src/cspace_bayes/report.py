@@ -354,6 +354,11 @@ def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None =
             stats = results.posterior["sample_stats"]
             if "diverging" in stats:
                 run += f"; {int(stats['diverging'].sum())} divergent transitions"
+            if "loose_diverging" in stats:
+                run += (
+                    f" and {int(stats['loose_diverging'].sum())} in the block of "
+                    f"{attrs.get('loose_features', '')}"
+                )
     truth_note = (
         "True values from the truth file are shown under each estimate, in red when "
         "outside the 90 % interval."

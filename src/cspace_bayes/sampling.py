@@ -1,0 +1,441 @@
+r"""NUTS (numpyro) from the posterior mode, in whitened coordinates, in one block or two.
+
+The sampler's coordinates are :math:`y = (c, d \text{ per vertex}; b, w \text{ per edge})`
+with the normal angle :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w`: each line has
+exactly one normal within a quarter-turn of the mode's :math:`\alpha_0`, so the sign
+symmetry :math:`(b, e, f) \to (-b, -e, -f)` cannot split the chains, and the uniform prior
+on lines becomes the density :math:`\propto 1 - \tanh^2 w`. NUTS samples
+:math:`z` with :math:`y = y_0 + L z`, :math:`L L^\top` the inverse Hessian of
+:math:`-\log p(y)` at the mode (the Laplace covariance), so that the posterior is close
+to N(0, I) wherever the Laplace approximation holds.
+
+Where it does not hold, one NUTS over every parameter is slow and does not mix. A
+constraint that its data do not determine (on the simulated spindle: g-5, c-13, c-15)
+has a posterior that is a thin curved tube, bounded only by the prior along its
+length; the Laplace approximation is off by orders of magnitude a tenth of an sd from
+the mode, NUTS adapts a step size small enough for the tube, and every parameter's
+trajectories run to the tree-depth cap. Such **loose** features
+(:func:`loose_features`: the log density one Laplace sd along one of the feature's
+principal directions is more than :data:`LOOSE_RATIO` times the Gaussian's ½ below the
+mode) are sampled in a block of their own: numpyro's ``Gibbs`` alternates a NUTS
+transition of the other features given the loose ones with one of the loose features
+given the rest (Metropolis-within-Gibbs: each kernel leaves its conditional invariant,
+so the pair leaves the posterior invariant), each kernel adapting its own step size
+and dense mass matrix, each block whitened by the Laplace covariance of its
+conditional. The rest then takes the steps that its near-Gaussian conditional allows.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+from numpyro.distributions import constraints
+from numpyro.infer import MCMC, NUTS, Gibbs
+
+from cspace_bayes.likelihood import Layout, _batches, constraint_params, log_likelihood
+from cspace_bayes.posterior import Mode, log_posterior, log_prior
+
+__all__ = [
+    "LOOSE_RATIO",
+    "LOOSE_TREE_DEPTH",
+    "Samples",
+    "Whitening",
+    "feature_names",
+    "loose_features",
+    "profile_ratios",
+    "run_nuts",
+    "whitened_model",
+    "whitening",
+]
+
+#: A feature is loose when the log density one Laplace sd from the mode along one of
+#: its principal directions falls by more than this many times the Gaussian's ½. On the
+#: simulated spindle (seeds 0–3, 23, 84) the features of g-5, c-13 and c-15 give
+#: 1.6e3 to 1.5e9 and every other feature 1 to 5.8.
+LOOSE_RATIO = 100.0
+#: Tree depth of the loose block's NUTS (trajectories of at most 31 steps). Its chains
+#: do not mix at any depth tried (the constraints are flagged by R-hat and by their
+#: sds); deeper trees there would cost most of the run and leave that unchanged.
+LOOSE_TREE_DEPTH = 5
+
+
+class Coordinates(NamedTuple):
+    """The mode in the sampler's coordinates: ``y0``, ``alpha0`` and the Hessian of −log p(y)."""
+
+    y0: np.ndarray
+    alpha0: np.ndarray
+    hessian: np.ndarray
+
+
+def _flat_from_y(layout: Layout, y, alpha0):
+    nv = len(layout.vertices)
+    edge = y[2 * nv :].reshape(-1, 2)
+    alpha = alpha0 + 0.5 * math.pi * jnp.tanh(edge[:, 1])
+    return layout.join(y[: 2 * nv].reshape(nv, 2), edge[:, 0], alpha)
+
+
+def _log_jacobian(layout: Layout, y):
+    """log |dα/dw| summed over the edges, up to a constant."""
+    w = y[2 * len(layout.vertices) :].reshape(-1, 2)[:, 1]
+    return jnp.sum(jnp.log1p(-(jnp.tanh(w) ** 2)))
+
+
+def _log_density_y(layout: Layout, y, alpha0, length_scale):
+    flat = _flat_from_y(layout, y, alpha0)
+    return log_posterior(layout, flat, length_scale) + _log_jacobian(layout, y)
+
+
+# Jitted, so that NUTS traces and batches the density once rather than at every use.
+_log_density_y_jit = jax.jit(_log_density_y, static_argnums=3)
+_log_density_rows = jax.jit(jax.vmap(_log_density_y, (None, 0, None, None)), static_argnums=3)
+_density_hess = jax.jit(
+    jax.hessian(lambda y, layout, alpha0, scale: -_log_density_y(layout, y, alpha0, scale)),
+    static_argnums=3,
+)
+
+
+def coordinates(layout: Layout, mode: Mode, length_scale: float) -> Coordinates:
+    """The mode in the sampler's coordinates (``w = 0`` there) and the Hessian there."""
+    nv = len(layout.vertices)
+    _, _, alpha0 = layout.split(jnp.asarray(mode.flat))
+    alpha0 = np.asarray(alpha0)
+    y0 = np.asarray(mode.flat).copy()
+    y0[2 * nv + 1 :: 2] = 0.0
+    hessian = _density_hess(jnp.asarray(y0), layout, jnp.asarray(alpha0), length_scale)
+    return Coordinates(y0=y0, alpha0=alpha0, hessian=np.asarray(hessian))
+
+
+def feature_names(layout: Layout) -> list[str]:
+    """``"vertex NAME"`` then ``"edge NAME"``, in the order of the flat vector."""
+    return [f"vertex {f.name}" for f in layout.vertices] + [f"edge {f.name}" for f in layout.edges]
+
+
+def _covariance(hessian, length_scale: float) -> np.ndarray:
+    """The inverse of a Hessian, its eigenvalues floored at the prior's 1/L².
+
+    A mode not fully converged can leave a direction of negative curvature; the prior
+    bounds every length, so its precision is the floor used there.
+    """
+    values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
+    values = np.maximum(values, 1.0 / length_scale**2)
+    return (vectors / values) @ vectors.T
+
+
+def profile_ratios(layout: Layout, coords: Coordinates, length_scale: float) -> np.ndarray:
+    r"""How far from Gaussian the posterior is along each feature, (features,).
+
+    For each feature (a vertex's (c, d), an edge's (b, w)) and each principal direction
+    :math:`u` of its Laplace marginal covariance :math:`S_{ff}`, the point
+    :math:`y_0 + S_{\cdot f} S_{ff}^{-1}\delta` with :math:`\delta = \pm\sqrt{\lambda} u`
+    (the feature one marginal sd off, every other coordinate at its Laplace conditional
+    mean) has, under the Laplace approximation, a log density ½ below the mode's. The
+    ratio is the largest actual fall over the four points divided by ½: 1 where the
+    Laplace approximation holds.
+    """
+    cov = _covariance(coords.hessian, length_scale)
+    points = []
+    for f in range(len(layout.vertices) + len(layout.edges)):
+        slots = np.array([2 * f, 2 * f + 1])
+        block = cov[np.ix_(slots, slots)]
+        values, vectors = np.linalg.eigh(block)
+        for j in range(2):
+            for sign in (-1.0, 1.0):
+                delta = sign * math.sqrt(values[j]) * vectors[:, j]
+                points.append(coords.y0 + cov[:, slots] @ np.linalg.solve(block, delta))
+    alpha0 = jnp.asarray(coords.alpha0)
+    top = float(_log_density_y_jit(layout, jnp.asarray(coords.y0), alpha0, length_scale))
+    points = jnp.asarray(np.array(points))
+    values = np.asarray(_log_density_rows(layout, points, alpha0, length_scale))
+    fall = np.where(np.isfinite(values), top - values, np.inf)
+    return (fall / 0.5).reshape(-1, 4).max(axis=1)
+
+
+def loose_features(layout: Layout, coords: Coordinates, length_scale: float) -> tuple[int, ...]:
+    """Features whose :func:`profile_ratios` exceed :data:`LOOSE_RATIO`.
+
+    Indices into ``vertices + edges`` of the layout (vertices first).
+    """
+    ratios = profile_ratios(layout, coords, length_scale)
+    return tuple(int(f) for f in np.flatnonzero(ratios > LOOSE_RATIO))
+
+
+class Whitening(NamedTuple):
+    r"""Blocks of coordinates, each whitened by its conditional Laplace covariance.
+
+    :math:`y = y_0 + \sum_j P_j L_j z_j`, with :math:`P_j` placing block j's coordinates
+    ``blocks[j]`` and :math:`L_j L_j^\top = (H_{jj})^{-1}`, :math:`H` the Hessian of
+    :math:`-\log p(y)` at the mode. With one block this is the plain Laplace whitening.
+    """
+
+    y0: jax.Array
+    alpha0: jax.Array
+    blocks: tuple  # index arrays into y
+    chols: tuple
+
+
+def whitening(coords: Coordinates, blocks, length_scale: float) -> Whitening:
+    """The whitening of ``coords`` for the given ``blocks`` (index arrays into y)."""
+    chols = []
+    for index in blocks:
+        cov = _covariance(coords.hessian[np.ix_(index, index)], length_scale)
+        chols.append(jnp.asarray(np.linalg.cholesky(cov)))
+    return Whitening(
+        y0=jnp.asarray(coords.y0),
+        alpha0=jnp.asarray(coords.alpha0),
+        blocks=tuple(jnp.asarray(i) for i in blocks),
+        chols=tuple(chols),
+    )
+
+
+def _y(white: Whitening, zs):
+    y = white.y0
+    for index, chol, z in zip(white.blocks, white.chols, zs, strict=True):
+        y = y.at[index].add(chol @ z)
+    return y
+
+
+SITES = ("z", "z_loose")
+
+
+def _split_log_density(layouts, y, y_held, alpha0, length_scale):
+    """The log density with the main layout's likelihood at ``y_held``, the loose
+    block's coordinates held constant (its groups use none of them, so this is exact
+    and spares the loose block's transitions that gradient)."""
+    main, loose = layouts
+    return (
+        log_likelihood(main, _flat_from_y(main, y_held, alpha0))
+        + log_likelihood(loose, _flat_from_y(loose, y, alpha0))
+        + log_prior(main, _flat_from_y(main, y, alpha0), length_scale)
+        + _log_jacobian(main, y)
+    )
+
+
+def _blocked_log_density(layouts, white: Whitening, zs, length_scale):
+    y = _y(white, zs)
+    if len(layouts) == 1:
+        return _log_density_y(layouts[0], y, white.alpha0, length_scale)
+    held = y.at[white.blocks[1]].set(jax.lax.stop_gradient(y[white.blocks[1]]))
+    return _split_log_density(layouts, y, held, white.alpha0, length_scale)
+
+
+_blocked_log_density_jit = jax.jit(_blocked_log_density, static_argnums=3)
+
+
+def whitened_model(layouts: tuple, white: Whitening, length_scale: float):
+    r"""The posterior as a numpyro model in whitened coordinates, one site per block.
+
+    Sites ``z`` (and ``z_loose`` with two blocks) have an improper flat base measure;
+    the whole log density enters as one ``numpyro.factor``. ``layouts`` holds the
+    layout (one block) or the layouts of the states without and with a loose
+    feature's constraint (two blocks); the data travel in them, model arguments.
+    """
+    zs = [
+        numpyro.sample(
+            name, dist.ImproperUniform(constraints.real_vector, (), event_shape=(len(index),))
+        )
+        for name, index in zip(SITES, white.blocks, strict=False)
+    ]
+    numpyro.factor("log_density", _blocked_log_density_jit(layouts, white, zs, length_scale))
+
+
+class Samples(NamedTuple):
+    """Draws of every constraint's parameters and NUTS's per-draw statistics.
+
+    ``stats`` holds ``diverging``, ``energy``, ``n_steps``, ``acceptance_rate``
+    (chain, draw) of the main block's NUTS and, when some features were sampled in a
+    block of their own, the same with the prefix ``loose_`` for that block.
+    ``loose_features`` names those features and ``loose_constraints`` the
+    constraints that use them.
+    """
+
+    params: np.ndarray  # (chain, draw, m, 5)
+    stats: dict  # name -> (chain, draw)
+    loose_features: tuple[str, ...] = ()
+    loose_constraints: tuple[str, ...] = ()
+
+
+@jax.jit
+def _draw_params(zs, white: Whitening, layout: Layout):
+    """Every constraint's (b, c, d, e, f) (chain, draw, m, 5) from whitened draws."""
+
+    def one(*z):
+        return constraint_params(layout, _flat_from_y(layout, _y(white, z), white.alpha0))
+
+    return jax.vmap(jax.vmap(one))(*zs)
+
+
+class _Progress:
+    """A progress bar over the iterations of chains run in lockstep under ``jax.vmap``.
+
+    numpyro's own bar cannot run there (its callback sits inside a ``cond``, which
+    ``vmap`` refuses); :class:`_TickingGibbs` calls :meth:`tick` once per chain and
+    iteration instead.
+    """
+
+    def __init__(self, total: int, chains: int):
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=total, desc="sampling (warm-up, then draws)")
+        self.chains = chains
+        self.calls = 0
+
+    def tick(self, _):
+        self.calls += 1
+        if self.calls % self.chains == 0:
+            self.bar.update(1)
+
+
+class _TickingGibbs(Gibbs):
+    """numpyro's ``Gibbs``, calling ``tick`` after every transition (when given)."""
+
+    def __init__(self, blocks, tick=None):
+        super().__init__(blocks)
+        self._tick = tick
+
+    def sample(self, state, model_args, model_kwargs):
+        state = super().sample(state, model_args, model_kwargs)
+        if self._tick is not None:
+            jax.debug.callback(self._tick, jax.tree.leaves(state.z)[0])
+        return state
+
+
+def _split(layout: Layout, loose: tuple[int, ...]):
+    """Coordinate blocks and layouts for the loose features ``loose``.
+
+    Returns ``(blocks, layouts, loose constraint indices)``: the main block and the
+    loose one (y indices), the layout of the groups without a loose feature's
+    constraint and that of the groups with one.
+    """
+    nv = len(layout.vertices)
+    loose_slots = np.array([2 * f + j for f in loose for j in (0, 1)])
+    main_slots = np.setdiff1d(np.arange(layout.size), loose_slots)
+    held = set(loose)
+    uses = [
+        k
+        for k in range(len(layout.constraints))
+        if layout.vertex_of[k] in held or nv + layout.edge_of[k] in held
+    ]
+    with_loose = tuple(g for g in layout.groups if set(g.constraints) & set(uses))
+    without = tuple(g for g in layout.groups if not set(g.constraints) & set(uses))
+
+    def sub(groups):
+        batches = None if layout.batches is None else _batches(groups, layout.models)
+        return layout.replace(groups=groups, batches=batches)
+
+    return (main_slots, loose_slots), (sub(without), sub(with_loose)), uses
+
+
+def run_nuts(
+    layout: Layout,
+    mode: Mode,
+    length_scale: float,
+    *,
+    seed: int,
+    chains: int,
+    draws: int,
+    warmup: int,
+    max_tree_depth: int = 10,
+    chain_method: str = "vectorized",
+    progress: bool = False,
+    loose: tuple[int, ...] | None = None,
+) -> Samples:
+    """Sample the posterior with numpyro's NUTS in whitened coordinates, from the mode.
+
+    Every chain starts at the mode; the dense mass matrix is adapted from the
+    identity, which the whitening makes a good first guess. ``max_tree_depth``
+    bounds a trajectory at 2**depth leapfrog steps (numpyro's default, 10).
+    Features that :func:`loose_features` finds (or the feature indices ``loose``,
+    vertices first, when given) are sampled in a block of their own, with trees
+    of depth at most :data:`LOOSE_TREE_DEPTH` (see the module's text).
+
+    ``chain_method`` is numpyro's: ``"vectorized"`` (the default) runs the chains
+    in lockstep on one device (with two blocks through ``jax.vmap``, which numpyro's
+    ``Gibbs`` needs); ``"parallel"`` runs one chain per host device, which needs
+    ``jax.local_device_count() >= chains`` (set the XLA host device count before
+    JAX starts; otherwise this falls back to ``"vectorized"``). Measured here (jax
+    0.12.1, numpyro 0.22, CPU): with chains on several host devices the process's
+    memory grew by about 250 kB per leapfrog step and chain, so the default run of
+    the simulated spindle (4 × 2000 iterations) was killed at 24 GB; vectorized
+    chains stay near 1 GB.
+    """
+    coords = coordinates(layout, mode, length_scale)
+    if loose is None:
+        loose = loose_features(layout, coords, length_scale)
+    loose = tuple(loose)
+    every = len(layout.vertices) + len(layout.edges)
+    if loose and len(loose) < every:
+        blocks, layouts, uses = _split(layout, loose)
+    else:
+        loose, uses = (), []
+        blocks, layouts = (np.arange(layout.size),), (layout,)
+    white = whitening(coords, blocks, length_scale)
+    method = chain_method
+    if method == "parallel" and jax.local_device_count() < chains:
+        method = "vectorized"
+    kernel = NUTS(whitened_model, dense_mass=True, max_tree_depth=max_tree_depth)
+    bar = None
+    if loose:
+        if method == "vectorized":
+            method = jax.vmap  # Gibbs initialises one chain per random key
+        if progress and callable(method):
+            bar = _Progress(warmup + draws, chains)
+        depth = min(max_tree_depth, LOOSE_TREE_DEPTH)
+        loose_kernel = NUTS(whitened_model, dense_mass=True, max_tree_depth=depth)
+        blocks_ = [(kernel, [SITES[0]]), (loose_kernel, [SITES[1]])]
+        kernel = _TickingGibbs(blocks_, None if bar is None else bar.tick)
+    mcmc = MCMC(
+        kernel,
+        num_warmup=warmup,
+        num_samples=draws,
+        num_chains=chains,
+        chain_method=method,
+        progress_bar=progress and bar is None,
+    )
+    sites = SITES[: len(blocks)]
+    shape = (chains,) if chains > 1 else ()
+    init = {name: jnp.zeros((*shape, len(i))) for name, i in zip(sites, blocks, strict=True)}
+    fields = ("diverging", "energy", "num_steps", "accept_prob")
+    if loose:
+        extra = tuple(f"block_states.{j}.{name}" for j in (0, 1) for name in fields)
+    else:
+        extra = fields
+    with warnings.catch_warnings():
+        # numpyro warns when chains outnumber devices; "vectorized" is then chosen on purpose.
+        warnings.filterwarnings("ignore", message="There are not enough devices")
+        # Under jax.vmap (two blocks) numpyro's collection loop cannot reuse the buffers it
+        # donates to XLA; a lost optimisation, not a fault.
+        warnings.filterwarnings("ignore", message="Some donated buffers were not usable")
+        mcmc.run(
+            jax.random.PRNGKey(seed),
+            layouts,
+            white,
+            length_scale,
+            init_params=init,
+            extra_fields=extra,
+        )
+    z = mcmc.get_samples(group_by_chain=True)
+    if bar is not None:
+        bar.bar.close()
+    params = _draw_params(tuple(z[name] for name in sites), white, layout)
+    got = mcmc.get_extra_fields(group_by_chain=True)
+    names = {"diverging": "diverging", "energy": "energy", "num_steps": "n_steps"}
+    names["accept_prob"] = "acceptance_rate"
+    stats = {}
+    for j, prefix in enumerate(("", "loose_")[: len(blocks)]):
+        for field in fields:
+            key = f"block_states.{j}.{field}" if loose else field
+            stats[prefix + names[field]] = np.asarray(got[key])
+    features = feature_names(layout)
+    return Samples(
+        params=np.asarray(params),
+        stats=stats,
+        loose_features=tuple(features[f] for f in loose),
+        loose_constraints=tuple(layout.constraints[k] for k in uses),
+    )

@@ -1,0 +1,147 @@
+"""NUTS in one block or two: which features are loose, the split density, the two-block
+sampler's wiring, and where its figures count in the flags."""
+
+import math
+import types
+
+import arviz as az
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cspace_bayes.diagnostics import _run_figures
+from cspace_bayes.fit import search_mode, starting_estimates
+from cspace_bayes.likelihood import make_layout
+from cspace_bayes.posterior import initial_flat
+from cspace_bayes.sampling import (
+    LOOSE_RATIO,
+    _blocked_log_density,
+    _log_density_y,
+    _split,
+    _y,
+    coordinates,
+    feature_names,
+    loose_features,
+    profile_ratios,
+    run_nuts,
+    whitening,
+)
+from tests.test_misfit import three_data
+from tests.test_posterior import degenerate_data, small_data
+
+
+def mode_of(problem, mode="joint"):
+    layout = make_layout(problem, mode)
+    scale = problem.task.length_scale
+    start = initial_flat(layout, starting_estimates(problem), scale)
+    return layout, search_mode(layout, start, scale)[0]
+
+
+def test_a_constraint_seen_at_one_configuration_is_loose_and_a_swept_one_is_not():
+    problem = degenerate_data()
+    layout, found = mode_of(problem, "independent")
+    coords = coordinates(layout, found, problem.task.length_scale)
+    ratios = dict(zip(feature_names(layout), profile_ratios(layout, coords, 1.0), strict=True))
+    # The wall (b-8) is touched at one configuration: its posterior is bounded by the
+    # prior along a curved valley; measured 4.4e3 and 5.3e3. The floor (b-10), swept
+    # over 55° of θ, is curved too (its normal and lever arm trade off over y's 0.1 m):
+    # 36 and 39. A Gaussian gives 1.
+    assert ratios["vertex b-8:b"] > 10 * LOOSE_RATIO and ratios["edge b-8:8"] > 10 * LOOSE_RATIO
+    assert ratios["vertex b-10:b"] < LOOSE_RATIO / 2 and ratios["edge b-10:10"] < LOOSE_RATIO / 2
+    loose = loose_features(layout, coords, 1.0)
+    assert [feature_names(layout)[f] for f in loose] == ["vertex b-8:b", "edge b-8:8"]
+
+
+def test_where_the_laplace_approximation_holds_the_ratios_are_near_one():
+    problem = small_data(2)
+    layout, found = mode_of(problem)
+    coords = coordinates(layout, found, problem.task.length_scale)
+    ratios = profile_ratios(layout, coords, 1.0)
+    assert np.all((ratios > 0.9) & (ratios < 2.0)), ratios  # measured 1.41–1.55
+    assert loose_features(layout, coords, 1.0) == ()
+
+
+def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
+    """Two blocks (vertex j loose): the main layout's likelihood is evaluated with the loose
+    coordinates held, which must change neither the value nor any derivative."""
+    problem = three_data(1)
+    layout, found = mode_of(problem)
+    coords = coordinates(layout, found, 1.0)
+    blocks, layouts, uses = _split(layout, (1,))
+    assert [layout.constraints[k] for k in uses] == ["j-10"]
+    assert [g.label for g in layouts[1].groups] == ["66"]  # the groups of j-10's states
+    white = whitening(coords, blocks, 1.0)
+    zs = [jnp.asarray(0.5 * rng.normal(size=len(i))) for i in blocks]
+    y = _y(white, zs)
+    whole = _log_density_y(layout, y, white.alpha0, 1.0)
+    split = _blocked_log_density(layouts, white, zs, 1.0)
+    np.testing.assert_allclose(split, whole, rtol=1e-12)
+    grad_y = jax.grad(_log_density_y, argnums=1)(layout, y, white.alpha0, 1.0)
+    grads = jax.grad(_blocked_log_density, argnums=2)(layouts, white, zs, 1.0)
+    for index, chol, grad in zip(white.blocks, white.chols, grads, strict=True):
+        np.testing.assert_allclose(grad, chol.T @ grad_y[index], rtol=1e-9, atol=1e-9)
+
+
+def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys):
+    """Without data the posterior is the prior: every length N(0, 1) (L = 1 m) and every
+    normal uniform on the half-circle around the mode's. Edge 8 in a block of its own: the
+    Gibbs pair of NUTS kernels must give that in both blocks (the blocks are independent
+    here, so this checks the wiring: sites, priors and the angle map's Jacobian in each
+    block; what couples blocks through the data is the test above)."""
+    problem = small_data(2)
+    layout, found = mode_of(problem)
+    empty = layout.replace(groups=(), batches=())
+    settings = {"seed": 3, "chains": 2, "draws": 500, "warmup": 300}
+    samples = run_nuts(empty, found, 1.0, loose=(2,), progress=True, **settings)
+    assert "sampling (warm-up, then draws)" in capsys.readouterr().err  # the progress bar
+    assert samples.loose_features == ("edge 8",)
+    assert samples.loose_constraints == ("b-8",)
+    assert set(samples.stats) == {
+        f"{prefix}{name}"
+        for prefix in ("", "loose_")
+        for name in ("diverging", "energy", "n_steps", "acceptance_rate")
+    }
+    draws = samples.params.reshape(-1, 2, 5)  # b-10 (vertex b, edge 10), b-8 (vertex b, edge 8)
+    lengths = draws[:, :, :3]
+    # 1000 draws of N(0, 1): the mean's error is about 0.03-0.05, the sd's 2-4 %.
+    np.testing.assert_allclose(lengths.mean(axis=0), 0.0, atol=0.2)
+    np.testing.assert_allclose(lengths.std(axis=0), 1.0, rtol=0.15)
+    _, _, alpha0 = layout.split(found.flat)
+    angle = np.arctan2(draws[:, :, 4], draws[:, :, 3]) - np.asarray(alpha0)[[0, 1]]
+    angle = (angle + np.pi) % (2 * np.pi) - np.pi
+    assert np.all(np.abs(angle) < np.pi / 2)
+    np.testing.assert_allclose(angle.std(axis=0), np.pi / math.sqrt(12), rtol=0.15)
+    assert samples.stats["diverging"].mean() < 0.01
+    assert samples.stats["loose_diverging"].mean() < 0.01
+    one = run_nuts(empty, found, 1.0, loose=(), **settings)
+    assert one.loose_features == () and "loose_diverging" not in one.stats
+
+
+def fake_result(main_divergent, loose_divergent):
+    """A stand-in for a nuts FitResult with given divergences per block (2 chains × 50)."""
+    diverging = np.zeros((2, 50), dtype=bool)
+    diverging.flat[:main_divergent] = True
+    loose = np.zeros((2, 50), dtype=bool)
+    loose.flat[:loose_divergent] = True
+    energy = np.random.default_rng(0).normal(size=(2, 50))
+    tree = az.from_dict(
+        {
+            "posterior": {"b": np.zeros((2, 50))},
+            "sample_stats": {
+                "diverging": diverging,
+                "energy": energy,
+                "loose_diverging": loose,
+                "loose_energy": energy,
+            },
+        },
+        attrs={"posterior": {"loose_features": "edge 8", "loose_constraints": "b-8"}},
+    )
+    return types.SimpleNamespace(method="nuts", posterior=tree, constraints=["b-10", "b-8"])
+
+
+def test_the_loose_blocks_divergences_count_only_against_its_constraints():
+    figures = _run_figures(fake_result(main_divergent=0, loose_divergent=7))
+    assert figures["b-10"] == []
+    assert figures["b-8"] == ["7 divergent transitions in the block of edge 8"]
+    figures = _run_figures(fake_result(main_divergent=2, loose_divergent=0))
+    assert figures == {"b-10": ["2 divergent transitions"], "b-8": ["2 divergent transitions"]}
