@@ -10,7 +10,8 @@ constraint: RMSE of the estimate (b, c, d in mm; the normal angle in degrees) be
 the KCR sd at the truth and TLS's RMSE; the share of 90 % intervals covering the
 truth; the mean wall time per fit (compilation included); for nuts also the median
 over seeds of the largest R-hat and of the smallest bulk ESS of (b, c, d, e, f), of
-that ESS per second of the whole fit, and of the divergent transitions per fit; how
+that ESS per second of the whole fit, and of the divergent transitions per fit (of the
+main block, and of the block of loose features: cspace_bayes.sampling); how
 many seeds' mode searches ran again because a state was misfit, and the largest
 mean squared distance of a state (cspace_bayes.misfit).
 """
@@ -73,15 +74,21 @@ def main():
             max_tree_depth=args.max_tree_depth,
         )
         seconds = time.perf_counter() - start
-        divergent = (
-            int(result.posterior["sample_stats"]["diverging"].sum()) if args.method == "nuts" else 0
-        )
+        divergent = loose_divergent = 0
+        loose = ""
+        if args.method == "nuts":
+            stats = result.posterior["sample_stats"]
+            divergent = int(stats["diverging"].sum())
+            if "loose_diverging" in stats:
+                loose_divergent = int(stats["loose_diverging"].sum())
+            loose = result.posterior["posterior"].attrs.get("loose_constraints", "")
         tls = fit_tls(problem)
         summary = result.summary()
         for k, name in enumerate(problem.constraints):
             est, tru, base = result.params[k], truth[k], tls.params[k]
             sub = summary[summary.constraint == name].set_index("parameter")
             row = {"constraint": name, "seed": seed, "seconds": seconds, "divergent": divergent}
+            row["loose_divergent"], row["loose_constraints"] = loose_divergent, loose
             row["mode_search"] = result.mode.message
             fitness = result.state_fit
             row["worst_mean_d2"] = fitness.mean_d2.max()
@@ -96,7 +103,12 @@ def main():
             row["r_hat"] = sub["r_hat"].max()
             row["ess_bulk"] = sub["ess_bulk"].min()
             rows.append(row)
-        print(f"seed {seed}: {seconds:.1f} s, {divergent} divergent", file=sys.stderr, flush=True)
+        print(
+            f"seed {seed}: {seconds:.1f} s, {divergent} divergent"
+            + (f", {loose_divergent} in the loose block ({loose})" if loose else ""),
+            file=sys.stderr,
+            flush=True,
+        )
         if args.save:
             pd.DataFrame(rows).to_csv(args.save, index=False)
     print_table(pd.DataFrame(rows), bound, args)
@@ -117,6 +129,15 @@ def print_table(errors, bound, args):
             f"{args.max_tree_depth}; divergent transitions per fit: median {divergent.median():.0f}"
             f", max {divergent.max()}"
         )
+        if "loose_divergent" in errors:
+            per_seed = errors.groupby("seed").first()
+            sets = per_seed.loose_constraints.fillna("").value_counts()
+            print(
+                "sampled in a block of their own: "
+                + "; ".join(f"{s or 'none'} ({n} seeds)" for s, n in sets.items())
+                + "; divergent transitions there per fit: median "
+                f"{per_seed.loose_divergent.median():.0f}, max {per_seed.loose_divergent.max()}"
+            )
     if "misfit_states" in errors:
         per_seed = errors.groupby("seed").first()
         restarted = per_seed.mode_search.str.contains("searched again").sum()

@@ -15,7 +15,9 @@ from cspace_bayes.likelihood import make_layout
 from cspace_bayes.posterior import initial_flat
 from cspace_bayes.sampling import (
     LOOSE_RATIO,
+    Coordinates,
     _blocked_log_density,
+    _inverse_root,
     _log_density_y,
     _split,
     _y,
@@ -145,3 +147,29 @@ def test_the_loose_blocks_divergences_count_only_against_its_constraints():
     assert figures["b-8"] == ["7 divergent transitions in the block of edge 8"]
     figures = _run_figures(fake_result(main_divergent=2, loose_divergent=0))
     assert figures == {"b-10": ["2 divergent transitions"], "b-8": ["2 divergent transitions"]}
+
+
+def test_the_whitening_survives_a_saddle_and_a_huge_spread_of_curvatures(rng):
+    """Seed 12 of the simulated spindle: the search stopped (counted found) at a point
+    whose Hessian had a curvature of −3e5 beside ones up to 5e17; the Cholesky factor of
+    its inverse failed there. The eigenvector square root takes |curvature|, floored at
+    the prior's 1/L²."""
+    vectors, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    for largest in (1e12, 5e17):
+        curvatures = np.array([-3e5, 1e-3, 8.0, largest])
+        hessian = (vectors * curvatures) @ vectors.T
+        root = _inverse_root(hessian, 1.0)
+        assert np.isfinite(root).all()
+        cov = root @ root.T
+        assert np.linalg.eigvalsh(cov).min() > 0
+        coords = Coordinates(y0=np.zeros(4), alpha0=np.zeros(1), hessian=hessian)
+        white = whitening(coords, (np.arange(4),), 1.0)
+        np.testing.assert_array_equal(np.asarray(white.chols[0]), root)
+    # Where rounding resolves them (at 5e17 it does not resolve 8 beside 5e17; 1e12 · eps
+    # is 2e-4, and entries of order 1 carry errors of 4e-6), the curvatures are |λ|
+    # floored at 1.
+    curvatures = np.array([-3e5, 1e-3, 8.0, 1e12])
+    hessian = (vectors * curvatures) @ vectors.T
+    expected = (vectors / np.maximum(np.abs(curvatures), 1.0)) @ vectors.T
+    root = _inverse_root(hessian, 1.0)
+    np.testing.assert_allclose(root @ root.T, expected, rtol=1e-4, atol=1e-5)

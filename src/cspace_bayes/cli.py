@@ -63,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
         "--max-tree-depth",
         type=_positive_int,
         default=10,
-        help="NUTS trajectories stop at 2**depth leapfrog steps (default 10, numpyro's)",
+        help="NUTS trajectories stop at 2**depth leapfrog steps (default 10, numpyro's; "
+        "the block of loose features, if any, at most 5: see docs/model.md)",
     )
     fit.add_argument(
         "--chain-method",

@@ -64,6 +64,11 @@ LOOSE_RATIO = 100.0
 #: do not mix at any depth tried (the constraints are flagged by R-hat and by their
 #: sds); deeper trees there would cost most of the run and leave that unchanged.
 LOOSE_TREE_DEPTH = 5
+#: The acceptance rate that the step size of the main block is adapted to (numpyro's
+#: default). 0.9 on the simulated spindle (seed 3, 4 × (1000 + 1000)) gave 30 divergent
+#: transitions instead of 18, in 14 % more time: the main block's few divergences come
+#: with the loose block's moves, not from too long a step.
+TARGET_ACCEPT = 0.8
 
 
 class Coordinates(NamedTuple):
@@ -117,15 +122,25 @@ def feature_names(layout: Layout) -> list[str]:
     return [f"vertex {f.name}" for f in layout.vertices] + [f"edge {f.name}" for f in layout.edges]
 
 
-def _covariance(hessian, length_scale: float) -> np.ndarray:
-    """The inverse of a Hessian, its eigenvalues floored at the prior's 1/L².
+def _inverse_root(hessian, length_scale: float) -> np.ndarray:
+    r"""A square root :math:`M` of the inverse of a Hessian, :math:`M M^\top = H^{-1}`.
 
-    A mode not fully converged can leave a direction of negative curvature; the prior
-    bounds every length, so its precision is the floor used there.
+    From the eigendecomposition, each curvature taken as its absolute value (as in the
+    saddle-free Newton step: a point short of the mode can hold a direction of negative
+    curvature, seed 12 of the simulated spindle one of −3e5) and floored at the
+    prior's 1/L², which bounds every length. No Cholesky factorisation: with
+    curvatures from 1 to 5e17 (that seed again) the inverse is not numerically
+    positive definite, while its eigenvector form is exact.
     """
     values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
-    values = np.maximum(values, 1.0 / length_scale**2)
-    return (vectors / values) @ vectors.T
+    values = np.maximum(np.abs(values), 1.0 / length_scale**2)
+    return vectors / np.sqrt(values)
+
+
+def _covariance(hessian, length_scale: float) -> np.ndarray:
+    """The inverse of a Hessian, as :func:`_inverse_root` treats it."""
+    root = _inverse_root(hessian, length_scale)
+    return root @ root.T
 
 
 def profile_ratios(layout: Layout, coords: Coordinates, length_scale: float) -> np.ndarray:
@@ -170,8 +185,9 @@ class Whitening(NamedTuple):
     r"""Blocks of coordinates, each whitened by its conditional Laplace covariance.
 
     :math:`y = y_0 + \sum_j P_j L_j z_j`, with :math:`P_j` placing block j's coordinates
-    ``blocks[j]`` and :math:`L_j L_j^\top = (H_{jj})^{-1}`, :math:`H` the Hessian of
-    :math:`-\log p(y)` at the mode. With one block this is the plain Laplace whitening.
+    ``blocks[j]`` and :math:`L_j L_j^\top = (H_{jj})^{-1}` (:func:`_inverse_root`), :math:`H`
+    the Hessian of :math:`-\log p(y)` at the mode. With one block this is the plain
+    Laplace whitening.
     """
 
     y0: jax.Array
@@ -184,8 +200,7 @@ def whitening(coords: Coordinates, blocks, length_scale: float) -> Whitening:
     """The whitening of ``coords`` for the given ``blocks`` (index arrays into y)."""
     chols = []
     for index in blocks:
-        cov = _covariance(coords.hessian[np.ix_(index, index)], length_scale)
-        chols.append(jnp.asarray(np.linalg.cholesky(cov)))
+        chols.append(jnp.asarray(_inverse_root(coords.hessian[np.ix_(index, index)], length_scale)))
     return Whitening(
         y0=jnp.asarray(coords.y0),
         alpha0=jnp.asarray(coords.alpha0),
@@ -379,7 +394,12 @@ def run_nuts(
     method = chain_method
     if method == "parallel" and jax.local_device_count() < chains:
         method = "vectorized"
-    kernel = NUTS(whitened_model, dense_mass=True, max_tree_depth=max_tree_depth)
+    kernel = NUTS(
+        whitened_model,
+        dense_mass=True,
+        max_tree_depth=max_tree_depth,
+        target_accept_prob=TARGET_ACCEPT,
+    )
     bar = None
     if loose:
         if method == "vectorized":
