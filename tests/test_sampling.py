@@ -92,7 +92,7 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys):
     block; what couples blocks through the data is the test above)."""
     problem = small_data(2)
     layout, found = mode_of(problem)
-    empty = layout.replace(groups=(), batches=())
+    empty = layout.with_groups(())
     settings = {"seed": 3, "chains": 2, "draws": 500, "warmup": 300}
     samples = run_nuts(empty, found, 1.0, loose=(2,), progress=True, **settings)
     assert "sampling (warm-up, then draws)" in capsys.readouterr().err  # the progress bar

@@ -174,7 +174,8 @@ def fit(
         Settings of ``nuts`` (see :func:`cspace_bayes.sampling.run_nuts`); ``seed``
         makes a run repeatable.
     progress : bool
-        Show numpyro's progress bar while sampling.
+        Show a progress bar while sampling (numpyro's, or with a block of loose
+        features :mod:`cspace_bayes.sampling`'s own).
 
     Returns
     -------

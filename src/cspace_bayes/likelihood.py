@@ -121,6 +121,12 @@ class Layout:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
+    def with_groups(self, groups: tuple[Group, ...]) -> Layout:
+        """The same features and constraints with only ``groups`` of samples (the fast
+        path's moments computed for them)."""
+        batches = None if self.batches is None else _batches(groups, self.models)
+        return self.replace(groups=tuple(groups), batches=batches)
+
     @property
     def size(self) -> int:
         """Length of the flat parameter vector."""

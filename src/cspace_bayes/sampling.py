@@ -39,7 +39,7 @@ import numpyro.distributions as dist
 from numpyro.distributions import constraints
 from numpyro.infer import MCMC, NUTS, Gibbs
 
-from cspace_bayes.likelihood import Layout, _batches, constraint_params, log_likelihood
+from cspace_bayes.likelihood import Layout, constraint_params, log_likelihood
 from cspace_bayes.posterior import Mode, log_posterior, log_prior
 
 __all__ = [
@@ -339,12 +339,8 @@ def _split(layout: Layout, loose: tuple[int, ...]):
     ]
     with_loose = tuple(g for g in layout.groups if set(g.constraints) & set(uses))
     without = tuple(g for g in layout.groups if not set(g.constraints) & set(uses))
-
-    def sub(groups):
-        batches = None if layout.batches is None else _batches(groups, layout.models)
-        return layout.replace(groups=groups, batches=batches)
-
-    return (main_slots, loose_slots), (sub(without), sub(with_loose)), uses
+    layouts = (layout.with_groups(without), layout.with_groups(with_loose))
+    return (main_slots, loose_slots), layouts, uses
 
 
 def run_nuts(
