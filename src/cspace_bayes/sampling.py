@@ -45,8 +45,11 @@ from cspace_bayes.posterior import Mode, log_posterior, log_prior
 __all__ = [
     "LOOSE_RATIO",
     "LOOSE_TREE_DEPTH",
+    "TARGET_ACCEPT",
+    "Coordinates",
     "Samples",
     "Whitening",
+    "coordinates",
     "feature_names",
     "loose_features",
     "profile_ratios",
