@@ -38,6 +38,7 @@ __all__ = [
     "laplace_cov",
     "log_posterior",
     "log_prior",
+    "saddle_free",
 ]
 
 
@@ -141,7 +142,7 @@ NEWTON_DECREMENT = 1e-12
 FOUND_DECREMENT = 1e-4
 
 
-def _saddle_free(hessian, floor: float):
+def saddle_free(hessian, floor: float):
     """Eigen-decomposition of the Hessian with its curvatures flipped to their
     absolute values and floored at ``floor``: a positive definite metric."""
     values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
@@ -152,7 +153,7 @@ def _newton_step(gradient, hessian, floor: float):
     """The saddle-free Newton step −|H|⁻¹g and its decrement gᵀ|H|⁻¹g/2: where the
     Hessian is not positive definite its curvatures are flipped and floored, so
     that the step goes downhill."""
-    values, vectors = _saddle_free(hessian, floor)
+    values, vectors = saddle_free(hessian, floor)
     step = -(vectors @ ((vectors.T @ gradient) / values))
     return step, float(-(gradient @ step)) / 2
 
@@ -171,7 +172,7 @@ def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
 
     Returns the point reached, its objective and the number of steps.
     """
-    values, vectors = _saddle_free(hessian, floor)
+    values, vectors = saddle_free(hessian, floor)
     scale = vectors / np.sqrt(values)
     x0 = np.asarray(x)
     memory = {}

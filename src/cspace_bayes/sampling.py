@@ -40,7 +40,7 @@ from numpyro.distributions import constraints
 from numpyro.infer import MCMC, NUTS, Gibbs
 
 from cspace_bayes.likelihood import Layout, constraint_params, log_likelihood
-from cspace_bayes.posterior import Mode, log_posterior, log_prior
+from cspace_bayes.posterior import Mode, log_posterior, log_prior, saddle_free
 
 __all__ = [
     "LOOSE_RATIO",
@@ -135,8 +135,7 @@ def _inverse_root(hessian, length_scale: float) -> np.ndarray:
     curvatures from 1 to 5e17 (that seed again) the inverse is not numerically
     positive definite, while its eigenvector form is exact.
     """
-    values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
-    values = np.maximum(np.abs(values), 1.0 / length_scale**2)
+    values, vectors = saddle_free(hessian, 1.0 / length_scale**2)
     return vectors / np.sqrt(values)
 
 
@@ -226,11 +225,12 @@ def _split_log_density(layouts, y, y_held, alpha0, length_scale):
     """The log density with the main layout's likelihood at ``y_held``, the loose
     block's coordinates held constant (its groups use none of them, so this is exact
     and spares the loose block's transitions that gradient)."""
-    main, loose = layouts
+    main, loose = layouts  # the same features: one flat vector serves both
+    flat = _flat_from_y(main, y, alpha0)
     return (
         log_likelihood(main, _flat_from_y(main, y_held, alpha0))
-        + log_likelihood(loose, _flat_from_y(loose, y, alpha0))
-        + log_prior(main, _flat_from_y(main, y, alpha0), length_scale)
+        + log_likelihood(loose, flat)
+        + log_prior(main, flat, length_scale)
         + _log_jacobian(main, y)
     )
 
