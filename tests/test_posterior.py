@@ -274,3 +274,36 @@ def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
         assert attrs["loose_features"] == "vertex b-8:b, edge b-8:8"
         assert "loose_diverging" in result.posterior.sample_stats
         assert "in the block of" not in flags.loc["b-10", "reasons"]
+
+
+@pytest.mark.parametrize("loose", [True, False])
+def test_nuts_does_not_judge_determination_by_a_loose_blocks_spread(monkeypatch, loose):
+    """The chains of a loose block do not cover its tube (cspace_bayes.sampling): draws
+    that stay near the mode must not hide that the data leave b-8 to the prior."""
+    import cspace_bayes.fit as fit_module
+    from cspace_bayes.likelihood import constraint_params
+    from cspace_bayes.sampling import Samples
+
+    def tight_draws(layout, mode, length_scale, *, chains, draws, **settings):
+        params = np.asarray(constraint_params(layout, mode.flat))
+        spread = np.random.default_rng(0).normal(size=(chains, draws, *params.shape))
+        stats = {
+            prefix + name: np.zeros((chains, draws))
+            for prefix in ("", "loose_")
+            for name in ("diverging", "energy", "n_steps", "acceptance_rate")
+        }
+        names = (("vertex b-8:b", "edge b-8:8"), ("b-8",)) if loose else ((), ())
+        return Samples(params + 1e-5 * spread, stats, *names)
+
+    monkeypatch.setattr(fit_module, "run_nuts", tight_draws)
+    problem = degenerate_data()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = fit(problem, "nuts", mode="independent", chains=2, draws=50)
+    said = [str(w.message) for w in caught if issubclass(w.category, UndeterminedWarning)]
+    assert result.sd.max() < 1e-4  # the reported sds are the draws'
+    if loose:
+        assert len(said) == 1 and "the data do not determine b-8:" in said[0]
+        assert "for b-8, sampled apart by chains that do not cover" in said[0]
+    else:  # the draws alone say nothing is wide
+        assert said == []

@@ -265,20 +265,26 @@ def fit(
         loose=(samples.loose_features, samples.loose_constraints),
     )
     stats = _posterior_stats(posterior, problem.constraints)
-    return _warn_undetermined(
-        FitResult(
-            method="nuts",
-            problem=problem,
-            params=draws_.mean(axis=(0, 1)),
-            sd=draws_.std(axis=(0, 1), ddof=1),
-            orientation=rules,
-            stats=stats,
-            posterior=posterior,
-            mode=found,
-            layout_mode=mode,
-            state_fit=fitness,
-        )
+    result = FitResult(
+        method="nuts",
+        problem=problem,
+        params=draws_.mean(axis=(0, 1)),
+        sd=draws_.std(axis=(0, 1), ddof=1),
+        orientation=rules,
+        stats=stats,
+        posterior=posterior,
+        mode=found,
+        layout_mode=mode,
+        state_fit=fitness,
     )
+    check_sd = result.sd
+    if samples.loose_constraints:
+        # The loose block's chains do not cover their tube (its R-hats say so), so its
+        # NUTS sds understate the width; the check takes the Laplace sds where larger.
+        loose = [result.constraints.index(c) for c in samples.loose_constraints]
+        check_sd = result.sd.copy()
+        check_sd[loose] = np.maximum(check_sd[loose], laplace_cov(layout, found)[1][loose])
+    return _warn_undetermined(result, check_sd, samples.loose_constraints)
 
 
 #: A posterior sd of b, c or d above this share of the prior's, or of the normal
@@ -287,25 +293,41 @@ UNDETERMINED_SHARE = 0.5
 UNDETERMINED_ANGLE = 0.5
 
 
-def undetermined(result: FitResult) -> list[str]:
-    """Constraints whose posterior the data barely narrowed (see :data:`UNDETERMINED_SHARE`)."""
-    if result.sd is None:
+def undetermined(result: FitResult, sd: np.ndarray | None = None) -> list[str]:
+    """Constraints whose posterior the data barely narrowed (see :data:`UNDETERMINED_SHARE`).
+
+    ``sd`` (m, 5) replaces ``result.sd`` when given.
+    """
+    sd = result.sd if sd is None else sd
+    if sd is None:
         return []
     length = result.problem.task.length_scale
-    lengths = result.sd[:, :3].max(axis=1) > UNDETERMINED_SHARE * length
-    angles = np.hypot(result.sd[:, 3], result.sd[:, 4]) > UNDETERMINED_ANGLE
+    lengths = sd[:, :3].max(axis=1) > UNDETERMINED_SHARE * length
+    angles = np.hypot(sd[:, 3], sd[:, 4]) > UNDETERMINED_ANGLE
     return [c for c, bad in zip(result.constraints, lengths | angles, strict=True) if bad]
 
 
-def _warn_undetermined(result: FitResult) -> FitResult:
-    names = undetermined(result)
+def _warn_undetermined(
+    result: FitResult, sd: np.ndarray | None = None, loose: tuple[str, ...] = ()
+) -> FitResult:
+    """Warn of the constraints that :func:`undetermined` finds, judged by ``sd`` if given
+    (for nuts, the Laplace sds where larger for the ``loose`` constraints)."""
+    sd = result.sd if sd is None else sd
+    names = undetermined(result, sd)
     if names:
-        sd = 1e3 * result.sd[[result.constraints.index(n) for n in names], :3].max()
+        sd = 1e3 * sd[[result.constraints.index(n) for n in names], :3].max()
         prior = 1e3 * result.problem.task.length_scale
+        apart = [n for n in names if n in loose]
+        note = (
+            f"; for {', '.join(apart)}, sampled apart by chains that do not cover the "
+            "posterior, the larger of the NUTS and Laplace sds"
+            if apart
+            else ""
+        )
         warnings.warn(
             f"the data do not determine {', '.join(names)}: the posterior is wide (sd of b, c, d "
             f"up to {sd:.0f} mm against the prior's {prior:.0f} mm, or the normal's above "
-            f"{UNDETERMINED_ANGLE:g} rad); see flags.csv and demonstrate more",
+            f"{UNDETERMINED_ANGLE:g} rad{note}); see flags.csv and demonstrate more",
             UndeterminedWarning,
             stacklevel=3,
         )

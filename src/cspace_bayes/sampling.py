@@ -68,10 +68,15 @@ LOOSE_RATIO = 100.0
 #: sds); deeper trees there would cost most of the run and leave that unchanged.
 LOOSE_TREE_DEPTH = 5
 #: The acceptance rate that the step size of the main block is adapted to (numpyro's
-#: default). 0.9 on the simulated spindle (seed 3, 4 × (1000 + 1000)) gave 30 divergent
-#: transitions instead of 18, in 14 % more time: the main block's few divergences come
-#: with the loose block's moves, not from too long a step.
-TARGET_ACCEPT = 0.8
+#: default is 0.8). The main block's conditional is close to Gaussian at the mode, but
+#: a couple of sds out its curvature rises (on the simulated spindle, seed 0, with the
+#: loose block held at the mode: the whitened Hessian's largest eigenvalue 15–40 at
+#: the divergent transitions, against 1 at the mode), and a leapfrog step longer than
+#: 2/√curvature diverges there. At 0.8 the adapted steps were 0.26–0.56 and that run
+#: had 37 divergent transitions in 2000; at 0.95, steps 0.18–0.34 and none, with trees
+#: as long (the step counts are powers of two). Blocked, 4 × (500 + 500): seeds 15 and
+#: 18 gave 3 divergent transitions each instead of 41 and 33 (docs/model.md).
+TARGET_ACCEPT = 0.95
 
 
 class Coordinates(NamedTuple):
