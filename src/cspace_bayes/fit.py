@@ -315,7 +315,7 @@ def _warn_undetermined(
     sd = result.sd if sd is None else sd
     names = undetermined(result, sd)
     if names:
-        sd = 1e3 * sd[[result.constraints.index(n) for n in names], :3].max()
+        widest = 1e3 * sd[[result.constraints.index(n) for n in names], :3].max()
         prior = 1e3 * result.problem.task.length_scale
         apart = [n for n in names if n in loose]
         note = (
@@ -326,7 +326,7 @@ def _warn_undetermined(
         )
         warnings.warn(
             f"the data do not determine {', '.join(names)}: the posterior is wide (sd of b, c, d "
-            f"up to {sd:.0f} mm against the prior's {prior:.0f} mm, or the normal's above "
+            f"up to {widest:.0f} mm against the prior's {prior:.0f} mm, or the normal's above "
             f"{UNDETERMINED_ANGLE:g} rad{note}); see flags.csv and demonstrate more",
             UndeterminedWarning,
             stacklevel=3,
