@@ -74,9 +74,10 @@ LOOSE_TREE_DEPTH = 5
 #: the divergent transitions, against 1 at the mode), and a leapfrog step longer than
 #: 2/√curvature diverges there. At 0.8 the adapted steps were 0.26–0.56 and that run
 #: had 37 divergent transitions in 2000; at 0.95, steps 0.18–0.34 and none, with 15–19
-#: steps per tree against 12–15. Blocked, 4 × (500 + 500): seeds 15 and 18 gave 3
-#: divergent transitions each instead of 41 and 33 (docs/model.md).
-TARGET_ACCEPT = 0.95
+#: steps per tree against 12–15. Blocked, 4 × (500 + 500), seeds 10–19: median 19.5
+#: divergent transitions per fit at 0.8, 1 at 0.95 (up to 22); at 0.98 the four seeds
+#: that kept some at 0.95 (10, 11, 12, 18) had none, in 3–4 % more time (docs/model.md).
+TARGET_ACCEPT = 0.98
 
 
 class Coordinates(NamedTuple):
