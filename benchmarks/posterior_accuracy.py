@@ -2,6 +2,7 @@
 
 Run: .venv/bin/python benchmarks/posterior_accuracy.py [--seeds 20] [--method map|nuts]
     [--mode joint|independent] [--chains 4 --draws 1000 --warmup 1000 --max-tree-depth 10]
+    [--chain-method parallel|vectorized]
     [--only 3,17] [--save rows.csv]  (rows written after every seed; --from-csv rows.csv
     prints them)
 
@@ -34,10 +35,20 @@ def main():
     parser.add_argument("--draws", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=1000)
     parser.add_argument("--max-tree-depth", type=int, default=10)
+    parser.add_argument(
+        "--chain-method",
+        choices=["parallel", "vectorized"],
+        default="parallel",
+        help="as the command line's: chains spread over the cores (default) or on one",
+    )
     parser.add_argument("--only", help="comma-separated seeds to run instead of 0..seeds-1")
     parser.add_argument("--save", help="CSV to write the per-seed rows to, after every seed")
     parser.add_argument("--from-csv", help="print the table of rows saved by --save; no fitting")
     args = parser.parse_args()
+    if args.chain_method == "parallel":  # before JAX starts, as the command line does
+        from cspace_bayes.xla_flags import spread_over_cores
+
+        spread_over_cores(args.chains)
 
     from cspace_bayes import build_problem, fit_tls
     from cspace_bayes.data import demonstrations_from_frame
@@ -72,6 +83,7 @@ def main():
             draws=args.draws,
             warmup=args.warmup,
             max_tree_depth=args.max_tree_depth,
+            chain_method=args.chain_method,
         )
         seconds = time.perf_counter() - start
         divergent = loose_divergent = 0
@@ -126,7 +138,8 @@ def print_table(errors, bound, args):
         divergent = errors.groupby("seed").divergent.first()
         print(
             f"{args.chains} chains x ({args.warmup} warm-up + {args.draws} draws), max tree depth "
-            f"{args.max_tree_depth}; divergent transitions per fit: median {divergent.median():.0f}"
+            f"{args.max_tree_depth}, chains {args.chain_method}; divergent transitions per fit: "
+            f"median {divergent.median():.0f}"
             f", max {divergent.max()}"
         )
         if "loose_divergent" in errors:

@@ -1,10 +1,16 @@
-"""Shared fixtures: float64 JAX (set by importing the package) and one simulated task."""
+"""Shared fixtures: float64 JAX (set by importing the package) on two CPU devices, and one
+simulated task."""
 
 import numpy as np
 import pytest
 
-import cspace_bayes  # noqa: F401  (turns on jax_enable_x64)
-from cspace_bayes.simulate import simulate_spindle
+from cspace_bayes.xla_flags import add_xla_flag  # (importing the package turns on x64)
+
+# Two CPU devices, as the command line sets up on this machine, so that NUTS's default
+# chain method spreads the chains over them (JAX reads this once, when it starts).
+add_xla_flag("--xla_force_host_platform_device_count", "2")
+
+from cspace_bayes.simulate import simulate_spindle  # noqa: E402
 
 
 @pytest.fixture(scope="session")

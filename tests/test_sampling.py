@@ -1,5 +1,5 @@
 """NUTS in one block or two: which features are loose, the split density, the two-block
-sampler's wiring, and where its figures count in the flags."""
+sampler's wiring, chains spread over devices, and where its figures count in the flags."""
 
 import math
 import types
@@ -8,6 +8,7 @@ import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from cspace_bayes.diagnostics import _run_figures
 from cspace_bayes.fit import search_mode, starting_estimates
@@ -21,11 +22,13 @@ from cspace_bayes.sampling import (
     _log_density_y,
     _split,
     _y,
+    chain_devices,
     coordinates,
     feature_names,
     loose_features,
     profile_ratios,
     run_nuts,
+    spread_chains,
     whitening,
 )
 from tests.test_misfit import three_data
@@ -84,18 +87,21 @@ def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
         np.testing.assert_allclose(grad, chol.T @ grad_y[index], rtol=1e-9, atol=1e-9)
 
 
-def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys):
+@pytest.mark.parametrize("chain_method", ["parallel", "vectorized"])
+def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, chain_method):
     """Without data the posterior is the prior: every length N(0, 1) (L = 1 m) and every
     normal uniform on the half-circle around the mode's. Edge 8 in a block of its own: the
     Gibbs pair of NUTS kernels must give that in both blocks (the blocks are independent
     here, so this checks the wiring: sites, priors and the angle map's Jacobian in each
-    block; what couples blocks through the data is the test above)."""
+    block; what couples blocks through the data is the test above), with the chains on
+    one device each (``parallel``, the conftest's two devices) or in lockstep on one."""
     problem = small_data(2)
     layout, found = mode_of(problem)
     empty = layout.with_groups(())
-    settings = {"seed": 3, "chains": 2, "draws": 500, "warmup": 300}
+    settings = {"seed": 3, "chains": 2, "draws": 500, "warmup": 300, "chain_method": chain_method}
     samples = run_nuts(empty, found, 1.0, loose=(2,), progress=True, **settings)
-    assert "sampling (warm-up, then draws)" in capsys.readouterr().err  # the progress bar
+    bar = capsys.readouterr().err
+    assert "sampling (warm-up, then draws)" in bar and "800/800" in bar  # every iteration
     assert samples.loose_features == ("edge 8",)
     assert samples.loose_constraints == ("b-8",)
     assert set(samples.stats) == {
@@ -115,8 +121,38 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys):
     np.testing.assert_allclose(angle.std(axis=0), np.pi / math.sqrt(12), rtol=0.15)
     assert samples.stats["diverging"].mean() < 0.01
     assert samples.stats["loose_diverging"].mean() < 0.01
-    one = run_nuts(empty, found, 1.0, loose=(), **settings)
+    one = run_nuts(empty, found, 1.0, loose=(), progress=True, **settings)
+    assert "800/800" in capsys.readouterr().err  # numpyro's bar, or ours under a chain method
     assert one.loose_features == () and "loose_diverging" not in one.stats
+    np.testing.assert_allclose(one.params[..., :3].std(axis=(0, 1)), 1.0, rtol=0.15)
+
+
+def test_chains_are_spread_over_as_many_devices_as_share_them_evenly():
+    assert jax.local_device_count() == 2  # the conftest's, or the spread goes untested
+    assert [chain_devices(chains, 2) for chains in (1, 2, 3, 4, 5, 6)] == [1, 2, 1, 2, 1, 2]
+    assert chain_devices(4, 8) == 4 and chain_devices(6, 4) == 3 and chain_devices(4, 1) == 1
+
+
+def test_spread_chains_give_each_chain_what_vmap_gives_it():
+    """The chain method keeps each chain's key, start and results in its place: a loop of
+    random steps per chain, as numpyro's collection loop is, equal to ``jax.vmap``'s."""
+
+    def chain(args):
+        key, start = args
+
+        def step(i, carry):
+            x, key = carry
+            key, sub = jax.random.split(key)
+            return jnp.sin(x) + jax.random.normal(sub, x.shape), key
+
+        x, _ = jax.lax.fori_loop(0, 50, step, (start, key))
+        return x, jnp.sum(x)
+
+    args = (jax.random.split(jax.random.PRNGKey(0), 4), jnp.arange(12.0).reshape(4, 3))
+    spread = spread_chains(2)(chain)(args)
+    for got, want in zip(spread, jax.vmap(chain)(args), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert len(spread[0].sharding.device_set) == 2
 
 
 def fake_result(main_divergent, loose_divergent):

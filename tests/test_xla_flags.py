@@ -54,3 +54,16 @@ def test_no_flag_is_added_once_jax_has_started(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "")
     assert add_xla_flag("--xla_force_host_platform_device_count", "2") is False
     assert os.environ["XLA_FLAGS"] == ""
+
+
+def test_spreading_over_cores_gives_jax_a_device_per_core_up_to_the_chains():
+    code = (
+        "import cspace_bayes, jax; from cspace_bayes.xla_flags import cores, spread_over_cores;"
+        " print(spread_over_cores({chains})); print(jax.local_device_count()); print(cores())"
+    )
+    added, devices, cores = _run(code.format(chains=64)).splitlines()
+    assert added == "True" and devices == cores  # every core, fewer than 64 here
+    added, devices, _ = _run(code.format(chains=1)).splitlines()
+    assert added == "True" and devices == "1"
+    kept = _run(code.format(chains=64), xla_flags="--xla_force_host_platform_device_count=3")
+    assert kept.splitlines()[:2] == ["False", "3"]  # the user's count stands

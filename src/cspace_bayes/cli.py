@@ -5,7 +5,7 @@
     cspace-bayes simulate spindle --out DIR [--seed N]
     cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--mode joint|independent]
         [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
-        [--chain-method vectorized|parallel]
+        [--chain-method parallel|vectorized]
     cspace-bayes denoise TASK DATA --posterior RESULTS --out FILE [--draws N]
         [--max-distance X]
 
@@ -17,12 +17,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import warnings
 from pathlib import Path
 
-from cspace_bayes.xla_flags import add_xla_flag
+from cspace_bayes.xla_flags import spread_over_cores
 
 __all__ = ["main"]
 
@@ -68,10 +67,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     fit.add_argument(
         "--chain-method",
-        choices=["vectorized", "parallel"],
-        default="vectorized",
-        help="run NUTS chains in lockstep on one device (default) or one per CPU device "
-        "(faster, but its memory grows with every step; see docs/model.md)",
+        choices=["parallel", "vectorized"],
+        default="parallel",
+        help="spread NUTS chains over the CPU cores, those on one core in lockstep "
+        "(default), or run every chain in lockstep on one core (see docs/model.md)",
     )
     fit.add_argument(
         "--no-report", action="store_true", help="do not write report.html into the folder"
@@ -248,10 +247,7 @@ def main(argv=None) -> int:
     """Run the command line; returns the exit status."""
     args = _parser().parse_args(argv)
     if args.command == "fit" and args.method == "nuts" and args.chain_method == "parallel":
-        # numpyro runs chains in parallel only if told before JAX starts.
-        add_xla_flag(
-            "--xla_force_host_platform_device_count", str(min(args.chains, os.cpu_count() or 1))
-        )
+        spread_over_cores(args.chains)  # JAX has one CPU device unless told before it starts
     from cspace_bayes.errors import InputError
 
     try:

@@ -154,7 +154,7 @@ def fit(
     draws: int = 1000,
     warmup: int = 1000,
     max_tree_depth: int = 10,
-    chain_method: str = "vectorized",
+    chain_method: str = "parallel",
     progress: bool = False,
 ) -> FitResult:
     """Estimate every constraint of ``problem``.

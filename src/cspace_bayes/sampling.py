@@ -28,6 +28,7 @@ conditional. The rest then takes the steps that its near-Gaussian conditional al
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 from typing import NamedTuple
 
@@ -36,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro
 import numpyro.distributions as dist
+from jax.sharding import Mesh, PartitionSpec
 from numpyro.distributions import constraints
 from numpyro.infer import MCMC, NUTS, Gibbs
 
@@ -43,17 +45,20 @@ from cspace_bayes.likelihood import Layout, constraint_params, log_likelihood
 from cspace_bayes.posterior import Mode, log_posterior, log_prior, saddle_free
 
 __all__ = [
+    "CHAIN_METHODS",
     "LOOSE_RATIO",
     "LOOSE_TREE_DEPTH",
     "TARGET_ACCEPT",
     "Coordinates",
     "Samples",
     "Whitening",
+    "chain_devices",
     "coordinates",
     "feature_names",
     "loose_features",
     "profile_ratios",
     "run_nuts",
+    "spread_chains",
     "whitened_model",
     "whitening",
 ]
@@ -78,6 +83,8 @@ LOOSE_TREE_DEPTH = 5
 #: divergent transitions per fit at 0.8, 1 at 0.95 (up to 22); at 0.98 the four seeds
 #: that kept some at 0.95 (10, 11, 12, 18) had none, in 3–4 % more time (docs/model.md).
 TARGET_ACCEPT = 0.98
+#: The values of ``run_nuts``'s ``chain_method``.
+CHAIN_METHODS = ("parallel", "vectorized")
 
 
 class Coordinates(NamedTuple):
@@ -299,8 +306,9 @@ class _Progress:
     """A progress bar over the iterations of chains run in lockstep under ``jax.vmap``.
 
     numpyro's own bar cannot run there (its callback sits inside a ``cond``, which
-    ``vmap`` refuses); :class:`_TickingGibbs` calls :meth:`tick` once per chain and
-    iteration instead.
+    ``vmap`` refuses); the ticking kernels call :meth:`tick` once per chain and
+    iteration instead, from one thread per device when the chains are spread over
+    several.
     """
 
     def __init__(self, total: int, chains: int):
@@ -309,25 +317,62 @@ class _Progress:
         self.bar = tqdm(total=total, desc="sampling (warm-up, then draws)")
         self.chains = chains
         self.calls = 0
+        self.lock = threading.Lock()
 
     def tick(self, _):
-        self.calls += 1
-        if self.calls % self.chains == 0:
-            self.bar.update(1)
+        with self.lock:
+            self.calls += 1
+            if self.calls % self.chains == 0:
+                self.bar.update(1)
 
 
-class _TickingGibbs(Gibbs):
-    """numpyro's ``Gibbs``, calling ``tick`` after every transition (when given)."""
+class _Ticking:
+    """A kernel mixin that calls ``tick`` (when set) after every transition."""
 
-    def __init__(self, blocks, tick=None):
-        super().__init__(blocks)
-        self._tick = tick
+    tick = None
 
     def sample(self, state, model_args, model_kwargs):
         state = super().sample(state, model_args, model_kwargs)
-        if self._tick is not None:
-            jax.debug.callback(self._tick, jax.tree.leaves(state.z)[0])
+        if self.tick is not None:
+            jax.debug.callback(self.tick, jax.tree.leaves(state.z)[0])
         return state
+
+
+class _TickingGibbs(_Ticking, Gibbs):
+    """numpyro's ``Gibbs``, ticking."""
+
+
+class _TickingNUTS(_Ticking, NUTS):
+    """numpyro's ``NUTS``, ticking."""
+
+
+def chain_devices(chains: int, devices: int) -> int:
+    """How many of ``devices`` host devices the chains are spread over: the most that
+    share ``chains`` evenly (1: every chain on one device)."""
+    return max(d for d in range(1, min(chains, devices) + 1) if chains % d == 0)
+
+
+def spread_chains(devices: int):
+    """A numpyro chain method: the chains split evenly over the first ``devices`` host
+    devices, each running its share in lockstep (``jax.shard_map`` of ``jax.vmap``).
+
+    On the CPU each host device has a thread of its own, so this uses as many cores.
+    numpyro's own ``"parallel"`` (``jax.pmap``, one chain per device) was measured here
+    (jax 0.12.1, numpyro 0.22) to grow the process's memory by about 250 kB per
+    leapfrog step and chain; this does not (docs/model.md, "Pipeline").
+    """
+    mesh = Mesh(np.array(jax.devices()[:devices]), ("chain",))
+
+    def transform(fn):
+        spec = PartitionSpec("chain")
+        # check_vma off: numpyro's loops start some carried values from constants, which
+        # shard_map's type check takes for replicated, and make them per chain.
+        mapped = jax.shard_map(
+            jax.vmap(fn), mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False
+        )
+        return jax.jit(mapped)
+
+    return transform
 
 
 def _split(layout: Layout, loose: tuple[int, ...]):
@@ -362,7 +407,7 @@ def run_nuts(
     draws: int,
     warmup: int,
     max_tree_depth: int = 10,
-    chain_method: str = "vectorized",
+    chain_method: str = "parallel",
     progress: bool = False,
     loose: tuple[int, ...] | None = None,
 ) -> Samples:
@@ -375,16 +420,18 @@ def run_nuts(
     vertices first, when given) are sampled in a block of their own, with trees
     of depth at most :data:`LOOSE_TREE_DEPTH` (see the module's text).
 
-    ``chain_method`` is numpyro's: ``"vectorized"`` (the default) runs the chains
-    in lockstep on one device (with two blocks through ``jax.vmap``, which numpyro's
-    ``Gibbs`` needs); ``"parallel"`` runs one chain per host device, which needs
-    ``jax.local_device_count() >= chains`` (set the XLA host device count before
-    JAX starts; otherwise this falls back to ``"vectorized"``). Measured here (jax
-    0.12.1, numpyro 0.22, CPU): with chains on several host devices the process's
-    memory grew by about 250 kB per leapfrog step and chain, so the default run of
-    the simulated spindle (4 × 2000 iterations) was killed at 24 GB; vectorized
-    chains stay near 1 GB.
+    ``chain_method``: ``"parallel"`` (the default) spreads the chains over the
+    host devices (:func:`spread_chains`; as many as share the chains evenly,
+    :func:`chain_devices`), each device running its share in lockstep;
+    ``"vectorized"`` runs every chain in lockstep on one device. On the CPU JAX
+    has one device unless told otherwise before it starts (the command line does
+    that; from Python, ``numpyro.set_host_device_count(os.cpu_count())`` before
+    the first JAX computation); with one device, ``"parallel"`` is
+    ``"vectorized"``. Both give draws of the same posterior, but not the same
+    draws (the arithmetic of 2 chains in lockstep and of 4 rounds differently).
     """
+    if chain_method not in CHAIN_METHODS:
+        raise ValueError(f"chain_method must be one of {CHAIN_METHODS}, not {chain_method!r}")
     coords = coordinates(layout, mode, length_scale)
     if loose is None:
         loose = loose_features(layout, coords, length_scale)
@@ -396,25 +443,28 @@ def run_nuts(
         loose, uses = (), []
         blocks, layouts = (np.arange(layout.size),), (layout,)
     white = whitening(coords, blocks, length_scale)
-    method = chain_method
-    if method == "parallel" and jax.local_device_count() < chains:
+    devices = 1
+    if chain_method == "parallel":
+        devices = chain_devices(chains, jax.local_device_count())
+    if devices > 1:
+        method = spread_chains(devices)
+    elif loose:
+        method = jax.vmap  # Gibbs initialises one chain per random key
+    else:
         method = "vectorized"
-    kernel = NUTS(
-        whitened_model,
-        dense_mass=True,
-        max_tree_depth=max_tree_depth,
-        target_accept_prob=TARGET_ACCEPT,
-    )
     bar = None
+    if progress and chains > 1 and callable(method):
+        bar = _Progress(warmup + draws, chains)  # numpyro shows none under a callable
+    settings = {"dense_mass": True, "max_tree_depth": max_tree_depth}
     if loose:
-        if method == "vectorized":
-            method = jax.vmap  # Gibbs initialises one chain per random key
-        if progress and callable(method):
-            bar = _Progress(warmup + draws, chains)
-        depth = min(max_tree_depth, LOOSE_TREE_DEPTH)
-        loose_kernel = NUTS(whitened_model, dense_mass=True, max_tree_depth=depth)
-        blocks_ = [(kernel, [SITES[0]]), (loose_kernel, [SITES[1]])]
-        kernel = _TickingGibbs(blocks_, None if bar is None else bar.tick)
+        main_kernel = NUTS(whitened_model, target_accept_prob=TARGET_ACCEPT, **settings)
+        settings["max_tree_depth"] = min(max_tree_depth, LOOSE_TREE_DEPTH)
+        loose_kernel = NUTS(whitened_model, **settings)
+        kernel = _TickingGibbs([(main_kernel, [SITES[0]]), (loose_kernel, [SITES[1]])])
+    else:
+        kernel = _TickingNUTS(whitened_model, target_accept_prob=TARGET_ACCEPT, **settings)
+    if bar is not None:
+        kernel.tick = bar.tick
     mcmc = MCMC(
         kernel,
         num_warmup=warmup,
@@ -432,10 +482,8 @@ def run_nuts(
     else:
         extra = fields
     with warnings.catch_warnings():
-        # numpyro warns when chains outnumber devices; "vectorized" is then chosen on purpose.
-        warnings.filterwarnings("ignore", message="There are not enough devices")
-        # Under jax.vmap (two blocks) numpyro's collection loop cannot reuse the buffers it
-        # donates to XLA; a lost optimisation, not a fault.
+        # Under a callable chain method numpyro's collection loop cannot reuse the buffers
+        # it donates to XLA; a lost optimisation, not a fault.
         warnings.filterwarnings("ignore", message="Some donated buffers were not usable")
         mcmc.run(
             jax.random.PRNGKey(seed),

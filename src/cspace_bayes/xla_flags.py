@@ -16,10 +16,20 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["YNN_FUSION_FLAG", "add_xla_flag", "tune_cpu"]
+__all__ = [
+    "DEVICE_COUNT_FLAG",
+    "YNN_FUSION_FLAG",
+    "add_xla_flag",
+    "cores",
+    "spread_over_cores",
+    "tune_cpu",
+]
 
 #: The flag that selects which operations XLA hands to YNNPACK on the CPU.
 YNN_FUSION_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
+
+#: The flag that sets how many CPU devices JAX makes (one, unless told).
+DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 
 #: jaxlib versions (major, minor) where :data:`YNN_FUSION_FLAG` exists and was measured.
 TUNED_JAXLIB = ((0, 12),)
@@ -69,3 +79,22 @@ def tune_cpu() -> bool:
     if version not in TUNED_JAXLIB:
         return False
     return add_xla_flag(YNN_FUSION_FLAG, "dot")
+
+
+def cores() -> int:
+    """The CPU cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def spread_over_cores(chains: int) -> bool:
+    """Give JAX one CPU device per core, up to ``chains``, before it starts; returns whether set.
+
+    NUTS's default chain method then spreads the chains over them
+    (:func:`cspace_bayes.sampling.spread_chains`); with one device (JAX's default)
+    the chains run in lockstep on one core. The command line calls this; from
+    Python, call it before the first JAX computation. Nothing is changed when the
+    user's ``XLA_FLAGS`` sets the device count already or when JAX has started.
+    """
+    return add_xla_flag(DEVICE_COUNT_FLAG, str(min(chains, cores())))
