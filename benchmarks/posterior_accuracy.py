@@ -50,6 +50,8 @@ def main():
 
         spread_over_cores(args.chains)
 
+    import jax
+
     from cspace_bayes import build_problem, fit_tls
     from cspace_bayes.data import demonstrations_from_frame
     from cspace_bayes.fit import fit
@@ -123,6 +125,11 @@ def main():
         )
         if args.save:
             pd.DataFrame(rows).to_csv(args.save, index=False)
+        # Every NUTS run leaves its compiled sampler in JAX's caches (about 3,200
+        # memory maps and 150-270 MB each here); without this, seed 16's compilation
+        # failed at the kernel's limit of 65,530 maps. Each fit then compiles afresh,
+        # as a run of the command line does.
+        jax.clear_caches()
     print_table(pd.DataFrame(rows), bound, args)
 
 

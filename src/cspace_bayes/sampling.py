@@ -81,7 +81,8 @@ LOOSE_TREE_DEPTH = 5
 #: had 37 divergent transitions in 2000; at 0.95, steps 0.18–0.34 and none, with 15–19
 #: steps per tree against 12–15. Blocked, 4 × (500 + 500), seeds 10–19: median 19.5
 #: divergent transitions per fit at 0.8, 1 at 0.95 (up to 22); at 0.98 the four seeds
-#: that kept some at 0.95 (10, 11, 12, 18) had none, in 3–4 % more time (docs/model.md).
+#: that kept some at 0.95 (10, 11, 12, 18) had none, in 3–4 % more time; over seeds 0–19
+#: at 0.98, none in any (docs/model.md).
 TARGET_ACCEPT = 0.98
 #: The values of ``run_nuts``'s ``chain_method``.
 CHAIN_METHODS = ("parallel", "vectorized")
