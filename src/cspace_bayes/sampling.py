@@ -426,8 +426,8 @@ def run_nuts(
     :func:`chain_devices`), each device running its share in lockstep;
     ``"vectorized"`` runs every chain in lockstep on one device. On the CPU JAX
     has one device unless told otherwise before it starts (the command line does
-    that; from Python, ``numpyro.set_host_device_count(os.cpu_count())`` before
-    the first JAX computation); with one device, ``"parallel"`` is
+    that; from Python, :func:`cspace_bayes.xla_flags.spread_over_cores` before the
+    first JAX computation); with one device, ``"parallel"`` is
     ``"vectorized"``. Both give draws of the same posterior, but not the same
     draws (the arithmetic of 2 chains in lockstep and of 4 rounds differently).
     """
