@@ -4,11 +4,11 @@ simulated task."""
 import numpy as np
 import pytest
 
-from cspace_bayes.xla_flags import add_xla_flag  # (importing the package turns on x64)
+from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, add_xla_flag  # (the package: x64 on)
 
 # Two CPU devices, as the command line sets up on this machine, so that NUTS's default
 # chain method spreads the chains over them (JAX reads this once, when it starts).
-add_xla_flag("--xla_force_host_platform_device_count", "2")
+add_xla_flag(DEVICE_COUNT_FLAG, "2")
 
 from cspace_bayes.simulate import simulate_spindle  # noqa: E402
 

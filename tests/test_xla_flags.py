@@ -6,7 +6,7 @@ import sys
 
 import jaxlib
 
-from cspace_bayes.xla_flags import TUNED_JAXLIB, YNN_FUSION_FLAG, add_xla_flag
+from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, TUNED_JAXLIB, YNN_FUSION_FLAG, add_xla_flag
 
 
 def _run(code: str, xla_flags: str | None = None) -> str:
@@ -65,5 +65,5 @@ def test_spreading_over_cores_gives_jax_a_device_per_core_up_to_the_chains():
     assert added == "True" and devices == cores  # every core, fewer than 64 here
     added, devices, _ = _run(code.format(chains=1)).splitlines()
     assert added == "True" and devices == "1"
-    kept = _run(code.format(chains=64), xla_flags="--xla_force_host_platform_device_count=3")
+    kept = _run(code.format(chains=64), xla_flags=f"{DEVICE_COUNT_FLAG}=3")
     assert kept.splitlines()[:2] == ["False", "3"]  # the user's count stands
