@@ -88,13 +88,15 @@ def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
 
 
 @pytest.mark.parametrize("chain_method", ["parallel", "vectorized"])
-def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, chain_method):
+def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch, chain_method):
     """Without data the posterior is the prior: every length N(0, 1) (L = 1 m) and every
     normal uniform on the half-circle around the mode's. Edge 8 in a block of its own: the
     Gibbs pair of NUTS kernels must give that in both blocks (the blocks are independent
     here, so this checks the wiring: sites, priors and the angle map's Jacobian in each
     block; what couples blocks through the data is the test above), with the chains on
     one device each (``parallel``, the conftest's two devices) or in lockstep on one."""
+    # numpyro hides its own bar (the one-block run's in lockstep) when CI is set.
+    monkeypatch.delenv("CI", raising=False)
     problem = small_data(2)
     layout, found = mode_of(problem)
     empty = layout.with_groups(())
