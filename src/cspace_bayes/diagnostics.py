@@ -14,7 +14,9 @@ Three kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
   sd of b, c or d above half the prior's (the data barely moved the prior);
 * **fit** (``map`` and ``nuts``): a state holding the constraint whose data the
   mode does not explain (:mod:`cspace_bayes.misfit`): the fit did not reach a
-  model of those data (a local mode), or the label or the noise is wrong.
+  model of those data (a local mode), or the label or the noise is wrong; or a
+  state where the constraint and another are one C-surface at the mode
+  (:mod:`cspace_bayes.dependence`), which the search could not part.
 
 A constraint failing a determination check is ``needs_more_demonstration`` (more
 data is the fix; convergence and fit figures are listed in its reasons too), else
@@ -31,6 +33,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from cspace_bayes.dependence import dependent_text
 from cspace_bayes.misfit import misfit_text
 from cspace_bayes.results import FLAG_COLUMNS, FitResult
 
@@ -106,6 +109,19 @@ def _misfits(result: FitResult, m: int) -> list[str]:
     ]
 
 
+def _dependents(result: FitResult, m: int) -> list[str]:
+    """The pairs of one surface that hold constraint ``m``, one reason each."""
+    table = result.dependence
+    if table is None:
+        return []
+    own = table[np.array([m in c for c in table.constraints], dtype=bool)]  # rows, even if none
+    return [
+        f"at the mode, {text} are one C-surface at their data, which the search could not "
+        "part (a wrong contact label, or states seen over too few configurations)"
+        for text in dependent_text(own, result.constraints)
+    ]
+
+
 def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     """The flags table of ``result`` (columns ``constraint, status, reasons, advice``).
 
@@ -149,7 +165,7 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
                 ess = min(row.ess_bulk, row.ess_tail)
                 if ess < ESS_MIN:
                     unconverged.append(f"ess({p}) = {ess:.0f} < {ESS_MIN}")
-        unconverged += _misfits(result, m)
+        unconverged += _misfits(result, m) + _dependents(result, m)
         if result.sd is None:
             status, reasons = "ok", ["no check ran: method 'tls' gives no uncertainty"]
         elif undetermined:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 __all__ = [
+    "DependentWarning",
     "FitWarning",
     "InputError",
     "MisfitWarning",
@@ -40,3 +41,8 @@ class ModeNotFoundWarning(FitWarning):
 class MisfitWarning(FitWarning):
     """The estimate does not explain some state's data (:mod:`cspace_bayes.misfit`): a
     local mode, a wrong contact label, or noise larger than the task's ``[noise]``."""
+
+
+class DependentWarning(FitWarning):
+    """At the mode kept, two constraints of some state are one C-surface at its data
+    (:mod:`cspace_bayes.dependence`): the search could not part them."""

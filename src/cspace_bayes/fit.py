@@ -18,7 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from cspace_bayes.dependence import dependence, dependent_text, weaker_features
 from cspace_bayes.errors import (
+    DependentWarning,
     InputError,
     MisfitWarning,
     ModeNotFoundWarning,
@@ -89,31 +91,46 @@ def _grid_restart(layout: Layout, flat, vertices, edges, length_scale: float) ->
 
 
 def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.DataFrame]:
-    """The posterior mode from ``start``, searched again where it leaves a state misfit.
+    """The posterior mode from ``start``, searched again where it leaves a state misfit
+    or two constraints of a state one surface.
 
     After :func:`~cspace_bayes.posterior.find_mode`, :func:`~cspace_bayes.misfit.state_fit`
-    tests whether the mode explains every state's data. Where some state is misfit,
-    the search runs twice more from ``start``, with each feature that only misfit
-    states' constraints use moved (1) to the best point of a grid (a vertex's (c, d)
-    over ±2 prior scales, an edge's offset likewise and its normal every 5°), the
-    rest held at the mode found, and (2) to the prior's centre (lengths 0, normals
-    kept); the highest of the three modes is kept. This catches a local mode left
-    by a start far off: on seed 23 of the simulated spindle FNS put j-3's vertex 3 m
-    away and the mode found had it 12 m away, states 66 and 61 misfit (log posterior
-    −6 671); the grid put it at (0.4, 0.0) m and the search from there reached the
-    mode that a start at the truth leads to (−4 605), where the one from the prior's
-    centre reached another local mode (−10 887). On seed 88 it was the other way
-    round (the grid's −4 802 against the centre's −4 799, the truth's), since the
-    poorly determined constraints' valleys hold local modes of their own. (A
-    restart from the mode found, with only the misfit features moved, keeps the
-    compromise that they have pulled their neighbours into.)
+    tests whether the mode explains every state's data, and
+    :func:`~cspace_bayes.dependence.dependence` whether the constraints of each state
+    are still distinct surfaces at its data. Where some state is misfit, or some pair
+    dependent, the search runs twice more from ``start``, with each feature that only
+    misfit states' constraints use, and each feature of a dependent pair's weaker
+    constraint that the other does not use
+    (:func:`~cspace_bayes.dependence.weaker_features`), moved (1) to the best point
+    of a grid (a vertex's (c, d) over ±2 prior scales, an edge's offset likewise and
+    its normal every 5°), the rest held at the mode found, and (2) to the prior's
+    centre (lengths 0, normals kept); of the three modes, the highest without a
+    dependent pair is kept (the highest of all if every one has one). A point with a
+    dependent pair is not a mode of the model, whose first-order distance fails
+    there (:mod:`cspace_bayes.dependence`), even where its log posterior is higher.
+
+    This catches a local mode left by a start far off: on seed 23 of the simulated
+    spindle FNS put j-3's vertex 3 m away and the mode found had it 12 m away, states
+    66 and 61 misfit (log posterior −6 671); the grid put it at (0.4, 0.0) m and the
+    search from there reached the mode that a start at the truth leads to (−4 605),
+    where the one from the prior's centre reached another local mode (−10 887). On
+    seed 88 it was the other way round (the grid's −4 802 against the centre's −4 799,
+    the truth's), since the poorly determined constraints' valleys hold local modes of
+    their own. (A restart from the mode found, with only the misfit features moved,
+    keeps the compromise that they have pulled their neighbours into.) On seeds 12
+    and 16 the first search stopped with c-15 and d-16 one surface; the grid's
+    restart of vertex c and edge 15 reached the mode that the truth leads to (−4 710.3
+    and −4 557.6), the centre's worse ones (−9 814, −39 406).
 
     Returns the mode and its :func:`~cspace_bayes.misfit.state_fit` table.
     """
     found = find_mode(layout, start, length_scale)
     table = state_fit(layout, found.flat)
-    vertices, edges = private_features(layout, table)
-    if not table.misfit.any() or not (vertices or edges):
+    pairs = dependence(layout, found.flat)
+    misfit_v, misfit_e = private_features(layout, table)
+    weak_v, weak_e = weaker_features(layout, pairs)
+    vertices, edges = sorted({*misfit_v, *weak_v}), sorted({*misfit_e, *weak_e})
+    if not (vertices or edges):
         return found, table
     slots = [2 * v for v in vertices] + [2 * len(layout.vertices) + 2 * e for e in edges]
     moved = _grid_restart(layout, found.flat, vertices, edges, length_scale)
@@ -124,9 +141,14 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
             centre[first + 1] = 0.0
     names = [f"vertex {layout.vertices[v].name}" for v in vertices]
     names += [f"edge {layout.edges[e].name}" for e in edges]
-    states = ", ".join(table.state[table.misfit])
+    why = []
+    if misfit_v or misfit_e:
+        why.append(f"misfit {', '.join(table.state[table.misfit])}")
+    if weak_v or weak_e:
+        why.append(f"dependent {'; '.join(dependent_text(pairs, layout.constraints))}")
 
-    best, message = found, f"; searched again with {', '.join(names)} (misfit {states})"
+    best, best_dependent = found, bool(pairs.dependent.any())
+    message = f"; searched again with {', '.join(names)} ({'; '.join(why)})"
     evaluations = found.evaluations
     for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
         restart = np.array(start, dtype=np.float64)
@@ -134,10 +156,15 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
             restart[first : first + 2] = point[first : first + 2]
         again = find_mode(layout, restart, length_scale)
         evaluations += again.evaluations
-        message += f"; {how}: log posterior {again.log_posterior:.6g} ({again.message})"
-        if again.log_posterior > best.log_posterior + 1e-6:  # higher, beyond rounding
-            best = again
-    message = f"{found.message} (log posterior {found.log_posterior:.6g}){message}; kept: " + (
+        dependent = bool(dependence(layout, again.flat).dependent.any())
+        message += f"; {how}: log posterior {again.log_posterior:.6g}"
+        message += f"{', a dependent pair' * dependent} ({again.message})"
+        # without a dependent pair where the best has one, else higher beyond rounding
+        if (not dependent, again.log_posterior - 1e-6) > (not best_dependent, best.log_posterior):
+            best, best_dependent = again, dependent
+    first = f"{found.message} (log posterior {found.log_posterior:.6g}"
+    first += f"{', a dependent pair' * bool(pairs.dependent.any())})"
+    message = f"{first}{message}; kept: " + (
         "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
     )
     best = best._replace(message=message, evaluations=evaluations)
@@ -200,6 +227,18 @@ def fit(
             MisfitWarning,
             stacklevel=2,
         )
+    pairs = dependence(layout, found.flat)
+    dependent = dependent_text(pairs, problem.constraints)
+    if dependent:
+        warnings.warn(
+            f"at the mode found, {'; '.join(dependent)} are one C-surface at their data, "
+            "where the model's distance to a state's intersection fails, and a search "
+            "started again could not part them: do not trust those constraints' estimates; "
+            "check the states' contact labels, or demonstrate them over more configurations; "
+            "see flags.csv",
+            DependentWarning,
+            stacklevel=2,
+        )
     params = np.array(constraint_params(layout, found.flat))
     flips, rules = orient_all(problem, params)
     params[flips] = flip(params[flips])
@@ -239,6 +278,7 @@ def fit(
                 mode=found,
                 layout_mode=mode,
                 state_fit=fitness,
+                dependence=pairs,
             )
         )
     samples = run_nuts(
@@ -276,6 +316,7 @@ def fit(
         mode=found,
         layout_mode=mode,
         state_fit=fitness,
+        dependence=pairs,
     )
     check_sd = result.sd
     if samples.loose_constraints:

@@ -59,6 +59,9 @@ class FitResult:
     state_fit : pandas.DataFrame or None
         For ``map`` and ``nuts``, how well the mode explains each state's data
         (:func:`cspace_bayes.misfit.state_fit`).
+    dependence : pandas.DataFrame or None
+        For ``map`` and ``nuts``, whether the constraints of each state are distinct
+        surfaces at its data, at the mode (:func:`cspace_bayes.dependence.dependence`).
     """
 
     method: str
@@ -72,6 +75,7 @@ class FitResult:
     mode: object | None = None
     layout_mode: str = "joint"
     state_fit: pd.DataFrame | None = None
+    dependence: pd.DataFrame | None = None
 
     @property
     def constraints(self) -> tuple[str, ...]:

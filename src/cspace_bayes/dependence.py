@@ -1,0 +1,123 @@
+r"""Whether two constraints of a state have become one C-surface at its data.
+
+The likelihood (:mod:`cspace_bayes.likelihood`) takes each sample's squared
+Mahalanobis distance to the intersection :math:`M_i` of its state's C-surfaces, to
+first order: :math:`r_i^\top (G_i \Sigma G_i^\top)^{-1} r_i`. Where two surfaces of
+a state nearly coincide, their gradients in q are nearly parallel at the data, the
+intersection runs off along the direction in which they differ, and the first-order
+distance is no longer a distance to anything: its limit as the two surfaces meet
+depends on the direction they come from, and the Hessian grows without bound. A
+mode search can stop at such a point. On seeds 12 and 16 of the simulated spindle
+it put vertex c on vertex d and edge 15 on edge 16 (c-15 and d-16, which share
+states 47 and 1, then one surface), with Hessian eigenvalues up to 4e17 where a
+mode's largest are about 1e10; a start at the truth reached modes that fit every
+state, with log posterior 1.0 lower (seed 12) and 12.1 higher (seed 16) than the
+coincidence.
+
+For each pair of constraints j, k of a state and each sample, let
+:math:`u_j = \Sigma^{1/2}\nabla_q\varphi_j / \lVert\Sigma^{1/2}\nabla_q\varphi_j\rVert`;
+the smaller singular value of :math:`[u_j; u_k]` is :math:`s = \sqrt{1 - |u_j^\top u_k|}`
+(about the angle between the surfaces over √2). The pair is **dependent** when the
+median of s over the state's samples is below :data:`DEPENDENT_SINGULAR`. Measured
+on the simulated spindle (modes of noise seeds 0–39): 4.7e-5 and 3.7e-4 at the two
+coincidences, at least 0.14 everywhere else.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from cspace_bayes.likelihood import Layout, constraint_params
+
+__all__ = [
+    "DEPENDENT_SINGULAR",
+    "dependence",
+    "dependent_pairs",
+    "dependent_text",
+    "weaker_features",
+]
+
+#: Median smaller singular value of a pair's unit gradients below which the pair
+#: counts as one surface: about 0.8° between them.
+DEPENDENT_SINGULAR = 1e-2
+
+DEPENDENCE_COLUMNS = ("state", "constraints", "samples", "singular", "dependent")
+
+
+def dependence(layout: Layout, flat) -> pd.DataFrame:
+    r"""How far apart the C-surfaces of every pair of constraints of a state are at
+    its data.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per pair of constraints of each group of ``layout.groups`` with two
+        or more (none in ``independent`` mode): ``state``, ``constraints`` (the
+        pair's indices, a tuple), ``samples``, ``singular`` (the median over the
+        samples of :math:`\sqrt{1 - |u_j^\top u_k|}`) and ``dependent``.
+    """
+    params = constraint_params(layout, jnp.asarray(flat))
+    scale = jnp.sqrt(jnp.asarray(layout.noise_var))
+    rows = []
+    for group in layout.groups:
+        if len(group.constraints) < 2:
+            continue
+        q = jnp.asarray(group.q)
+        units = {}
+        for k in group.constraints:
+            model, p = layout.models[k], params[k]
+            g = jax.vmap(jax.grad(model.phi), (0, None))(q, p) * scale  # (n, 4)
+            units[k] = np.asarray(g / jnp.linalg.norm(g, axis=1, keepdims=True))
+        for j, k in itertools.combinations(group.constraints, 2):
+            cos = np.abs(np.sum(units[j] * units[k], axis=1))
+            singular = float(np.median(np.sqrt(np.maximum(1.0 - cos, 0.0))))
+            rows.append(
+                {
+                    "state": group.label,
+                    "constraints": (j, k),
+                    "samples": len(group.q),
+                    "singular": singular,
+                    "dependent": singular < DEPENDENT_SINGULAR,
+                }
+            )
+    return pd.DataFrame(rows, columns=list(DEPENDENCE_COLUMNS))
+
+
+def dependent_pairs(table: pd.DataFrame) -> list[tuple[int, int]]:
+    """The dependent pairs of ``table`` (from :func:`dependence`), each once, in order."""
+    return sorted(set(table.constraints[table.dependent]))
+
+
+def dependent_text(table: pd.DataFrame, constraints) -> list[str]:
+    """One phrase per dependent pair, e.g. ``"c-15 and d-16 (states 47, 1)"``."""
+    out = []
+    for pair in dependent_pairs(table):
+        states = [
+            row.state for row in table.itertuples() if row.dependent and row.constraints == pair
+        ]
+        names = " and ".join(constraints[k] for k in pair)
+        out.append(f"{names} (state{'s' * (len(states) > 1)} {', '.join(states)})")
+    return out
+
+
+def weaker_features(layout: Layout, table: pd.DataFrame) -> tuple[list[int], list[int]]:
+    """Vertices and edges (indices into ``layout.vertices`` / ``layout.edges``) that a
+    restart moves to part each dependent pair of ``table``: those of the pair's
+    constraint with fewer samples (the later one on a tie) that the other does not use.
+    """
+    samples = np.zeros(len(layout.constraints), dtype=int)
+    for group in layout.groups:
+        samples[list(group.constraints)] += len(group.q)
+    vertices, edges = set(), set()
+    for j, k in dependent_pairs(table):
+        weak, strong = (j, k) if samples[j] < samples[k] else (k, j)
+        if layout.vertex_of[weak] != layout.vertex_of[strong]:
+            vertices.add(layout.vertex_of[weak])
+        if layout.edge_of[weak] != layout.edge_of[strong]:
+            edges.add(layout.edge_of[weak])
+    return sorted(vertices), sorted(edges)

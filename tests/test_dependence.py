@@ -1,0 +1,153 @@
+"""Two constraints of a state that have become one surface: the test, the features a
+restart moves, and the search that leaves such a point."""
+
+import warnings
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+import cspace_bayes.fit as fit_module
+from cspace_bayes import build_problem
+from cspace_bayes.data import demonstrations_from_frame
+from cspace_bayes.dependence import (
+    DEPENDENT_SINGULAR,
+    dependence,
+    dependent_text,
+    weaker_features,
+)
+from cspace_bayes.diagnostics import check
+from cspace_bayes.errors import DependentWarning
+from cspace_bayes.fit import fit, search_mode
+from cspace_bayes.likelihood import make_layout
+from cspace_bayes.posterior import find_mode, initial_flat
+from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
+
+TRUTH = np.array([FLOOR, WALL])
+
+
+def corner_data(seed=0, with_wall=True):
+    """The floor (state 8, 150 samples), the wall (9, 100; none unless ``with_wall``) and the
+    corner between them (28: vertex b on both, θ swept over 20°, 30 samples)."""
+    rng = np.random.default_rng(seed)
+    theta = np.radians(np.linspace(-20, 35, 150))
+    floor = solve(
+        FLOOR, np.column_stack([np.linspace(0, 0.1, 150), 0 * theta, theta, 0 * theta]), 1
+    )
+    theta = np.radians(np.linspace(-20, 35, 100))
+    wall = solve(
+        WALL, np.column_stack([0 * theta, np.linspace(0.3, 0.4, 100), theta, 0 * theta]), 0
+    )
+    theta = np.radians(np.linspace(-10, 10, 30))
+    corner = np.column_stack([0 * theta, 0 * theta, theta, 0 * theta])
+    for _ in range(3):  # on both: the wall fixes y, the floor z
+        corner = solve(FLOOR, solve(WALL, corner, 0), 1)
+    if not with_wall:
+        wall = wall[:0]
+    q = np.r_[floor, wall, corner]
+    q = q + rng.normal(size=q.shape) * NOISE
+    frame = pd.DataFrame({"demo": "D1", "t": np.arange(len(q)) / 120})
+    frame["state"] = ["8"] * 150 + ["9"] * len(wall) + ["28"] * 30
+    for k, c in enumerate(("y", "z", "theta", "delta")):
+        frame[c] = q[:, k]
+    task = small_task()
+    return build_problem(task, demonstrations_from_frame(frame, task))
+
+
+def on_the_floor(flat, tilt=1e-5):
+    """``flat`` with edge 8 (the wall) moved onto edge 10 (the floor), its normal
+    turned by ``tilt``: the corner's two constraints one surface."""
+    x = np.array(flat, dtype=np.float64)
+    x[4], x[5] = x[2], x[3] + tilt
+    return x
+
+
+def test_a_state_whose_surfaces_cross_is_independent_and_one_surface_is_not():
+    layout = make_layout(corner_data())
+    truth = initial_flat(layout, TRUTH, 1.0)
+    table = dependence(layout, truth)
+    # the only state with two constraints; the floor's and the wall's whitened
+    # gradients (e, f, lever arm in θ) are far from parallel
+    assert list(table.state) == ["28"] and table.constraints[0] == (0, 1)
+    assert table.samples[0] == 30 and not table.dependent.any()
+    # the singular value is that of the stacked unit gradients, sample by sample
+    units = []
+    for k, params in enumerate(TRUTH):
+        model = layout.models[k]
+        g = np.asarray(jax.vmap(jax.grad(model.phi), (0, None))(layout.groups[-1].q, params))
+        g = g * np.sqrt(layout.noise_var)
+        units.append(g / np.linalg.norm(g, axis=1, keepdims=True))
+    smallest = np.linalg.svd(np.stack(units, axis=1), compute_uv=False)[:, -1]
+    assert table.singular[0] == pytest.approx(np.median(smallest), rel=1e-9)
+    assert table.singular[0] > 0.5
+    # the wall on the floor: one surface, the singular value about tilt / √2
+    table = dependence(layout, on_the_floor(truth))
+    assert table.dependent[0] and table.singular[0] < 1e-5 < DEPENDENT_SINGULAR
+    assert dependent_text(table, layout.constraints) == ["b-10 and b-8 (state 28)"]
+    # b-8 has fewer samples (130 against 180) and shares vertex b: edge 8 moves
+    assert weaker_features(layout, table) == ([], [1])
+    assert weaker_features(layout, dependence(layout, truth)) == ([], [])
+    # independent mode has no state of two constraints
+    apart = make_layout(corner_data(), "independent")
+    assert dependence(apart, initial_flat(apart, TRUTH, 1.0)).empty
+
+
+def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
+    # As on seeds 12 and 16 of the simulated spindle (cspace_bayes.dependence): the
+    # first search stops where two constraints of a state are one surface, with a
+    # log posterior (here made) higher than the mode's. The search starts again with
+    # the weaker constraint's own feature moved, and keeps the mode without the pair.
+    # Without the wall's own data the corner fixes only a point of edge 8, so the
+    # floor through it fits the data as well as the wall (no state misfit) and the
+    # mode is the line through that point that the prior on b likes best.
+    problem = corner_data(with_wall=False)
+    layout = make_layout(problem)
+    start = initial_flat(layout, TRUTH, 1.0)
+    best = find_mode(layout, start, 1.0)
+    stuck = best._replace(flat=on_the_floor(best.flat), log_posterior=best.log_posterior + 50)
+    calls = []
+
+    def first_stuck(layout, start, length_scale):
+        calls.append(np.array(start))
+        return stuck if len(calls) == 1 else find_mode(layout, start, length_scale)
+
+    monkeypatch.setattr(fit_module, "find_mode", first_stuck)
+    found, table = search_mode(layout, start, 1.0)
+    assert len(calls) == 3
+    # the first-order distance fails at such a point, so state 28 also looks misfit
+    # there, and the misfit states' features move too
+    assert "(log posterior -46.4235, a dependent pair); searched again with " in found.message
+    assert "(misfit 28; dependent b-10 and b-8 (state 28)); moved on a grid" in found.message
+    assert "kept: log posterior -96.4235" in found.message
+    assert found.log_posterior == pytest.approx(best.log_posterior, abs=1e-9)
+    np.testing.assert_allclose(found.flat[:4], best.flat[:4], atol=1e-7)
+    # edge 8: the same line, its normal either way (b is 0 there, to 1e-11)
+    turn = (found.flat[5] - best.flat[5] + np.pi / 2) % np.pi - np.pi / 2
+    assert abs(turn) < 1e-7 and abs(found.flat[4]) < 1e-9 and abs(best.flat[4]) < 1e-9
+    assert not dependence(layout, found.flat).dependent.any() and not table.misfit.any()
+
+
+def test_a_fit_whose_surfaces_stay_one_warns(monkeypatch):
+    problem = corner_data(with_wall=False)
+    layout = make_layout(problem)
+    best = find_mode(layout, initial_flat(layout, TRUTH, 1.0), 1.0)
+    stuck = best._replace(flat=on_the_floor(best.flat))
+    monkeypatch.setattr(fit_module, "find_mode", lambda *args: stuck)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = fit(problem, "map")
+    dependent = [w for w in caught if w.category is DependentWarning]
+    assert len(dependent) == 1
+    assert "b-10 and b-8 (state 28) are one C-surface at their data" in str(dependent[0].message)
+    assert "kept: the first" in result.mode.message
+    assert list(result.dependence.dependent) == [True]
+    flags = check(result, advise_flagged=False).set_index("constraint")
+    for name in ("b-10", "b-8"):
+        assert flags.status[name] != "ok"
+        assert "at the mode, b-10 and b-8 (state 28) are one C-surface" in flags.reasons[name]
+    # state 28 looks misfit there too (the first-order distance fails), and edge 8's
+    # normal, which the corner leaves to the prior, is undetermined
+    names = {w.category.__name__ for w in caught}
+    assert "MisfitWarning" in names
+    assert names <= {"DependentWarning", "MisfitWarning", "UndeterminedWarning"}
