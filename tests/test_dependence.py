@@ -20,7 +20,7 @@ from cspace_bayes.dependence import (
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import DependentWarning
 from cspace_bayes.fit import fit, search_mode
-from cspace_bayes.likelihood import make_layout
+from cspace_bayes.likelihood import make_layout, state_gradients
 from cspace_bayes.posterior import find_mode, initial_flat
 from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
 
@@ -81,6 +81,12 @@ def test_a_state_whose_surfaces_cross_is_independent_and_one_surface_is_not():
     smallest = np.linalg.svd(np.stack(units, axis=1), compute_uv=False)[:, -1]
     assert table.singular[0] == pytest.approx(np.median(smallest), rel=1e-9)
     assert table.singular[0] > 0.5
+    # the general path (any model, JAX's ∂φ/∂q) gives the same as the linear forms'
+    general = make_layout(corner_data(), fast=False)
+    assert layout.batches is not None and general.batches is None
+    for a, b in zip(state_gradients(layout, truth), state_gradients(general, truth), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    assert dependence(general, truth).singular[0] == pytest.approx(table.singular[0], rel=1e-12)
     # the wall on the floor: one surface, the singular value about tilt / √2
     table = dependence(layout, on_the_floor(truth))
     assert table.dependent[0] and table.singular[0] < 1e-5 < DEPENDENT_SINGULAR

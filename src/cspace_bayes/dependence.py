@@ -27,12 +27,11 @@ from __future__ import annotations
 
 import itertools
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.likelihood import Layout, constraint_params
+from cspace_bayes.likelihood import Layout, state_gradients
 
 __all__ = [
     "DEPENDENT_SINGULAR",
@@ -61,18 +60,14 @@ def dependence(layout: Layout, flat) -> pd.DataFrame:
         pair's indices, a tuple), ``samples``, ``singular`` (the median over the
         samples of :math:`\sqrt{1 - |u_j^\top u_k|}`) and ``dependent``.
     """
-    params = constraint_params(layout, jnp.asarray(flat))
-    scale = jnp.sqrt(jnp.asarray(layout.noise_var))
+    scale = np.sqrt(np.asarray(layout.noise_var))
     rows = []
-    for group in layout.groups:
+    for group, g in zip(layout.groups, state_gradients(layout, jnp.asarray(flat)), strict=True):
         if len(group.constraints) < 2:
             continue
-        q = jnp.asarray(group.q)
-        units = {}
-        for k in group.constraints:
-            model, p = layout.models[k], params[k]
-            g = jax.vmap(jax.grad(model.phi), (0, None))(q, p) * scale  # (n, 4)
-            units[k] = np.asarray(g / jnp.linalg.norm(g, axis=1, keepdims=True))
+        g = np.asarray(g) * scale  # (n, k, 4), whitened
+        unit = g / np.linalg.norm(g, axis=2, keepdims=True)
+        units = dict(zip(group.constraints, np.moveaxis(unit, 1, 0), strict=True))
         for j, k in itertools.combinations(group.constraints, 2):
             cos = np.abs(np.sum(units[j] * units[k], axis=1))
             singular = float(np.median(np.sqrt(np.maximum(1.0 - cos, 0.0))))

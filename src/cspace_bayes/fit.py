@@ -147,7 +147,8 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
     if weak_v or weak_e:
         why.append(f"dependent {'; '.join(dependent_text(pairs, layout.constraints))}")
 
-    best, best_dependent = found, bool(pairs.dependent.any())
+    stuck = bool(pairs.dependent.any())
+    best, best_dependent = found, stuck
     message = f"; searched again with {', '.join(names)} ({'; '.join(why)})"
     evaluations = found.evaluations
     for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
@@ -163,7 +164,7 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
         if (not dependent, again.log_posterior - 1e-6) > (not best_dependent, best.log_posterior):
             best, best_dependent = again, dependent
     first = f"{found.message} (log posterior {found.log_posterior:.6g}"
-    first += f"{', a dependent pair' * bool(pairs.dependent.any())})"
+    first += f"{', a dependent pair' * stuck})"
     message = f"{first}{message}; kept: " + (
         "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
     )

@@ -47,6 +47,7 @@ __all__ = [
     "log_likelihood",
     "make_layout",
     "squared_distances",
+    "state_gradients",
     "whitened_residuals",
 ]
 
@@ -304,14 +305,59 @@ def _group_whitened(phis, q, params, noise_var, hold=False):
     return _whiten(r.T, _held(state_covariance(g, noise_var), hold))
 
 
+def _batch_gradients(batch: Batch, betas_t):
+    r""":math:`G = \partial r/\partial q` of every sample of a batch, (k, 4, n), from
+    the precomputed moments; ``betas_t`` (5, m) per constraint."""
+    k = batch.xi.shape[0]
+    return jnp.stack(
+        [jnp.sum(batch.jac[j] * batch.slot_betas(betas_t, j)[:, None], axis=0) for j in range(k)]
+    )
+
+
 def _batch_whitened(batch: Batch, betas_t, noise_var, hold=False):
     """The same from the precomputed moments; ``betas_t`` (5, m) per constraint."""
     k = batch.xi.shape[0]
-    b = [batch.slot_betas(betas_t, j) for j in range(k)]  # (5, n) per slot
-    r = jnp.stack([jnp.sum(batch.xi[j] * b[j], axis=0) for j in range(k)])
-    g = jnp.stack([jnp.sum(batch.jac[j] * b[j][:, None], axis=0) for j in range(k)])
+    r = jnp.stack([jnp.sum(batch.xi[j] * batch.slot_betas(betas_t, j), axis=0) for j in range(k)])
+    g = _batch_gradients(batch, betas_t)
     s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
     return _whiten(r, _held(s, hold))
+
+
+def _betas_t(layout: Layout, params):
+    """Every constraint's linear-form coefficients β, (5, m)."""
+    return jnp.stack(
+        [m.linear_form.beta_from_params(p) for m, p in zip(layout.models, params, strict=True)],
+        axis=1,
+    )
+
+
+def _group_residual(layout: Layout, group: Group, params):
+    """``r(q)`` of one group's constraints (:func:`state_residual`)."""
+    phis = tuple(layout.models[k].phi for k in group.constraints)
+    return state_residual(phis, [params[k] for k in group.constraints])
+
+
+@jax.jit
+def state_gradients(layout: Layout, flat):
+    r""":math:`G_i = \partial r_i/\partial q` of every sample, one array (n, k, 4) per
+    group of ``layout.groups``, in that order, whichever path computes it (compiled
+    once per layout's structure)."""
+    params = constraint_params(layout, flat)
+    if layout.batches is None:
+        return [
+            jax.vmap(jax.jacfwd(_group_residual(layout, group, params)))(jnp.asarray(group.q))
+            for group in layout.groups
+        ]
+    betas_t = _betas_t(layout, params)
+    out = [None] * len(layout.groups)
+    for batch in layout.batches:
+        g = _batch_gradients(batch, betas_t)
+        start = 0
+        for i in batch.members:
+            n = layout.groups[i].q.shape[0]
+            out[i] = jnp.moveaxis(g[:, :, start : start + n], -1, 0)
+            start += n
+    return out
 
 
 def whitened_residuals(layout: Layout, flat, hold_covariance: bool = False):
@@ -330,10 +376,7 @@ def whitened_residuals(layout: Layout, flat, hold_covariance: bool = False):
     params = constraint_params(layout, flat)
     noise_var = jnp.asarray(layout.noise_var)
     if layout.batches is not None:
-        betas_t = jnp.stack(
-            [m.linear_form.beta_from_params(p) for m, p in zip(layout.models, params, strict=True)],
-            axis=1,
-        )
+        betas_t = _betas_t(layout, params)
         return [
             _batch_whitened(batch, betas_t, noise_var, hold_covariance) for batch in layout.batches
         ]
