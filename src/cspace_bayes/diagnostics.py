@@ -101,7 +101,7 @@ def _misfits(result: FitResult, m: int) -> list[str]:
     table = result.state_fit
     if table is None:
         return []
-    own = table[[m in c for c in table.constraints]]
+    own = table[np.array([m in c for c in table.constraints], dtype=bool)]
     return [
         f"the fit does not explain {text} (a local mode, a wrong contact label, or noise "
         "above the task's [noise])"
@@ -114,7 +114,7 @@ def _dependents(result: FitResult, m: int) -> list[str]:
     table = result.dependence
     if table is None:
         return []
-    own = table[np.array([m in c for c in table.constraints], dtype=bool)]  # rows, even if none
+    own = table[np.array([m in c for c in table.constraints], dtype=bool)]
     return [
         f"at the mode, {text} are one C-surface at their data, which the search could not "
         "part (a wrong contact label, or states seen over too few configurations)"
