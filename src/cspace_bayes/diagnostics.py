@@ -96,29 +96,31 @@ def _run_figures(result: FitResult) -> dict[str, list[str]]:
     return figures
 
 
+def _holding(table: pd.DataFrame | None, m: int) -> pd.DataFrame | None:
+    """The rows of a per-state table (``constraints`` a tuple per row) that hold
+    constraint ``m``; ``None`` if there is no table."""
+    if table is None:
+        return None
+    return table[np.array([m in c for c in table.constraints], dtype=bool)]
+
+
 def _misfits(result: FitResult, m: int) -> list[str]:
     """The misfit states that hold constraint ``m``, one reason each."""
-    table = result.state_fit
-    if table is None:
-        return []
-    own = table[np.array([m in c for c in table.constraints], dtype=bool)]
+    own = _holding(result.state_fit, m)
     return [
         f"the fit does not explain {text} (a local mode, a wrong contact label, or noise "
         "above the task's [noise])"
-        for text in misfit_text(own, result.constraints)
+        for text in ([] if own is None else misfit_text(own, result.constraints))
     ]
 
 
 def _dependents(result: FitResult, m: int) -> list[str]:
     """The pairs of one surface that hold constraint ``m``, one reason each."""
-    table = result.dependence
-    if table is None:
-        return []
-    own = table[np.array([m in c for c in table.constraints], dtype=bool)]
+    own = _holding(result.dependence, m)
     return [
         f"at the mode, {text} are one C-surface at their data, which the search could not "
         "part (a wrong contact label, or states seen over too few configurations)"
-        for text in dependent_text(own, result.constraints)
+        for text in ([] if own is None else dependent_text(own, result.constraints))
     ]
 
 
