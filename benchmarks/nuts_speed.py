@@ -75,7 +75,7 @@ def main():
     start = clock("starting estimates", lambda: starting_estimates(problem))
     flat = initial_flat(layout, start, scale)
     mode = clock("mode (compilation included)", lambda: find_mode(layout, flat, scale))
-    white = whitening(coordinates(layout, mode, scale), (np.arange(layout.size),), scale)
+    white = whitening(coordinates(layout, mode), (np.arange(layout.size),), scale)
 
     def potential(z, layout, white):
         return -_log_density_y(layout, white.y0 + white.chols[0] @ z, white.alpha0, scale)

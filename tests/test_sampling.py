@@ -13,7 +13,7 @@ import pytest
 from cspace_bayes.diagnostics import _run_figures
 from cspace_bayes.fit import search_mode, starting_estimates
 from cspace_bayes.likelihood import make_layout
-from cspace_bayes.posterior import initial_flat
+from cspace_bayes.posterior import initial_flat, log_posterior
 from cspace_bayes.sampling import (
     LOOSE_RATIO,
     Coordinates,
@@ -42,10 +42,26 @@ def mode_of(problem, mode="joint"):
     return layout, search_mode(layout, start, scale)[0]
 
 
+def test_the_sampler_coordinates_hessian_is_the_one_jax_computes_in_them():
+    """The chain rule from the mode's flat Hessian (no second compiled Hessian) against
+    ``jax.hessian`` of −log p(y) at the mode, on data whose constraints share features."""
+    problem = three_data(1)
+    layout, found = mode_of(problem)
+    coords = coordinates(layout, found)
+    alpha0 = jnp.asarray(coords.alpha0)
+    direct = jax.hessian(lambda y: -_log_density_y(layout, y, alpha0, 1.0))(jnp.asarray(coords.y0))
+    direct = np.asarray(direct)
+    scale = np.abs(direct).max()
+    np.testing.assert_allclose(coords.hessian, direct, rtol=1e-9, atol=1e-12 * scale)
+    nv = len(layout.vertices)
+    assert np.all(coords.y0[2 * nv + 1 :: 2] == 0.0)  # w = 0 at the mode
+    np.testing.assert_array_equal(coords.y0[: 2 * nv], found.flat[: 2 * nv])
+
+
 def test_a_constraint_seen_at_one_configuration_is_loose_and_a_swept_one_is_not():
     problem = degenerate_data()
     layout, found = mode_of(problem, "independent")
-    coords = coordinates(layout, found, problem.task.length_scale)
+    coords = coordinates(layout, found)
     ratios = dict(zip(feature_names(layout), profile_ratios(layout, coords, 1.0), strict=True))
     # The wall (b-8) is touched at one configuration: its posterior is bounded by the
     # prior along a curved valley; measured 4.4e3 and 5.3e3. The floor (b-10), swept
@@ -60,7 +76,7 @@ def test_a_constraint_seen_at_one_configuration_is_loose_and_a_swept_one_is_not(
 def test_where_the_laplace_approximation_holds_the_ratios_are_near_one():
     problem = small_data(2)
     layout, found = mode_of(problem)
-    coords = coordinates(layout, found, problem.task.length_scale)
+    coords = coordinates(layout, found)
     ratios = profile_ratios(layout, coords, 1.0)
     assert np.all((ratios > 0.9) & (ratios < 2.0)), ratios  # measured 1.41–1.55
     assert loose_features(layout, coords, 1.0) == ()
@@ -71,7 +87,7 @@ def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
     coordinates held, which must change neither the value nor any derivative."""
     problem = three_data(1)
     layout, found = mode_of(problem)
-    coords = coordinates(layout, found, 1.0)
+    coords = coordinates(layout, found)
     blocks, layouts, uses = _split(layout, (1,))
     assert [layout.constraints[k] for k in uses] == ["j-10"]
     assert [g.label for g in layouts[1].groups] == ["66"]  # the groups of j-10's states
@@ -100,6 +116,9 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     problem = small_data(2)
     layout, found = mode_of(problem)
     empty = layout.with_groups(())
+    # The sampler's whitening comes from the mode's Hessian, here the prior's.
+    prior = jax.hessian(lambda x: -log_posterior(empty, x, 1.0))(jnp.asarray(found.flat))
+    found = found._replace(hessian=np.asarray(prior))
     settings = {"seed": 3, "chains": 2, "draws": 500, "warmup": 300, "chain_method": chain_method}
     samples = run_nuts(empty, found, 1.0, loose=(2,), progress=True, **settings)
     bar = capsys.readouterr().err

@@ -117,21 +117,32 @@ def _log_density_y(layout: Layout, y, alpha0, length_scale):
 # Jitted, so that NUTS traces and batches the density once rather than at every use.
 _log_density_y_jit = jax.jit(_log_density_y, static_argnums=3)
 _log_density_rows = jax.jit(jax.vmap(_log_density_y, (None, 0, None, None)), static_argnums=3)
-_density_hess = jax.jit(
-    jax.hessian(lambda y, layout, alpha0, scale: -_log_density_y(layout, y, alpha0, scale)),
-    static_argnums=3,
-)
 
 
-def coordinates(layout: Layout, mode: Mode, length_scale: float) -> Coordinates:
-    """The mode in the sampler's coordinates (``w = 0`` there) and the Hessian there."""
+def coordinates(layout: Layout, mode: Mode) -> Coordinates:
+    r"""The mode in the sampler's coordinates (``w = 0`` there) and the Hessian there.
+
+    The Hessian of :math:`-\log p(y)` follows from the mode's own (of the flat vector,
+    ``mode.hessian``, which must be that of ``layout``'s posterior) by the chain rule,
+    with no second compiled Hessian: at :math:`w = 0`, :math:`d\alpha/dw = \pi/2`
+    and :math:`d^2\alpha/dw^2 = 0`, and :math:`-\log(1 - \tanh^2 w)` (the angle
+    map's Jacobian) has second derivative 2, so
+
+    .. math::
+
+        H_y = D H_{\text{flat}} D + 2 \operatorname{diag}(1_w), \qquad
+        D = \operatorname{diag}(1 \text{ per length}, \tfrac{\pi}{2} \text{ per } w).
+    """
     nv = len(layout.vertices)
     _, _, alpha0 = layout.split(jnp.asarray(mode.flat))
-    alpha0 = np.asarray(alpha0)
-    y0 = np.asarray(mode.flat).copy()
-    y0[2 * nv + 1 :: 2] = 0.0
-    hessian = _density_hess(jnp.asarray(y0), layout, jnp.asarray(alpha0), length_scale)
-    return Coordinates(y0=y0, alpha0=alpha0, hessian=np.asarray(hessian))
+    y0 = np.asarray(mode.flat, dtype=np.float64).copy()
+    angles = np.arange(2 * nv + 1, layout.size, 2)
+    y0[angles] = 0.0
+    scale = np.ones(layout.size)
+    scale[angles] = 0.5 * math.pi
+    hessian = scale[:, None] * np.asarray(mode.hessian, dtype=np.float64) * scale[None, :]
+    hessian[angles, angles] += 2.0
+    return Coordinates(y0=y0, alpha0=np.asarray(alpha0), hessian=hessian)
 
 
 def feature_names(layout: Layout) -> list[str]:
@@ -433,7 +444,7 @@ def run_nuts(
     """
     if chain_method not in CHAIN_METHODS:
         raise ValueError(f"chain_method must be one of {CHAIN_METHODS}, not {chain_method!r}")
-    coords = coordinates(layout, mode, length_scale)
+    coords = coordinates(layout, mode)
     if loose is None:
         loose = loose_features(layout, coords, length_scale)
     loose = tuple(loose)
