@@ -128,9 +128,12 @@ def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
     assert "kept: log posterior -96.4235" in found.message
     assert found.log_posterior == pytest.approx(best.log_posterior, abs=1e-9)
     np.testing.assert_allclose(found.flat[:4], best.flat[:4], atol=1e-7)
-    # edge 8: the same line, its normal either way (b is 0 there, to 1e-11)
+    # edge 8: the same line, its normal either way, b at 0. Neither is determined (the
+    # Laplace sds are the prior's: 1 m for b, 4.3 rad for the angle), so they agree
+    # only as far as the search's precision goes (a Newton decrement of 1e-12 leaves
+    # about 1e-6 sd): measured up to 1.5e-6 rad and 4e-7 m, as the rounding goes.
     turn = (found.flat[5] - best.flat[5] + np.pi / 2) % np.pi - np.pi / 2
-    assert abs(turn) < 1e-7 and abs(found.flat[4]) < 1e-9 and abs(best.flat[4]) < 1e-9
+    assert abs(turn) < 1e-5 and abs(found.flat[4]) < 1e-5 and abs(best.flat[4]) < 1e-5
     assert not dependence(layout, found.flat).dependent.any() and not table.misfit.any()
 
 
