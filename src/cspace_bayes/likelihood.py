@@ -74,7 +74,8 @@ class Batch:
     ``xi[j]`` (5, n) is each sample's j-th constraint's :math:`\xi(q_i)` and
     ``jac[j]`` (5, 4, n) its :math:`\partial\xi/\partial q` (JAX), so that
     :math:`r_j = \xi_j^\top\beta_j` and :math:`G_j = \beta_j^\top J_j` exactly. Each
-    sample's β is gathered from its run's constraint (static), with no traced index.
+    sample's β comes from broadcasting over its run (static), so no traced index is
+    needed.
     """
 
     runs: tuple[tuple[tuple[int, ...], int], ...] = dataclasses.field(metadata={"static": True})
@@ -83,18 +84,11 @@ class Batch:
     jac: np.ndarray  # (k, 5, 4, n)
 
     def slot_betas(self, betas_t, j: int):
-        """β of every sample's j-th constraint, (5, n), from ``betas_t`` (5, m).
-
-        One gather with a constant index (from the static runs), whose transpose is one
-        scatter-add. A broadcast per run, concatenated, made a kernel per run and
-        coefficient in the compiled gradient: on the simulated spindle (16 groups, 16
-        runs) the gather halves the compilation of the log-likelihood's gradient (3.1 →
-        1.4 s) and of its Hessian (7.5 → 3.3 s) and takes 15 % off NUTS (4 × (400 +
-        400) from one mode: 67–70 → 56–60 s); the Hessian itself is slower (26 → 34 ms,
-        its forward pass over the scatter-add).
-        """
-        index = np.repeat([key[j] for key, _ in self.runs], [count for _, count in self.runs])
-        return betas_t.at[:, index].get(mode="promise_in_bounds")
+        """β of every sample's j-th constraint, (5, n), from ``betas_t`` (5, m)."""
+        return jnp.concatenate(
+            [jnp.broadcast_to(betas_t[:, key[j], None], (5, count)) for key, count in self.runs],
+            axis=1,
+        )
 
 
 def _static(**kwargs):
