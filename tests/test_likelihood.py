@@ -11,8 +11,13 @@ import pytest
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.kcr import fisher_information, kcr_bound
-from cspace_bayes.likelihood import constraint_params, log_likelihood, make_layout
-from cspace_bayes.posterior import initial_flat
+from cspace_bayes.likelihood import (
+    constraint_params,
+    likelihood_derivatives,
+    log_likelihood,
+    make_layout,
+)
+from cspace_bayes.posterior import _gradient_and_hessian, initial_flat
 from cspace_bayes.projection import project
 
 
@@ -159,3 +164,32 @@ def test_fast_path_equals_the_general_path(problem, mode, rng):
     (va, ga), (vb, gb) = both(fast), both(general)
     assert float(va) == pytest.approx(float(vb), rel=1e-12)
     np.testing.assert_allclose(ga, gb, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(gb))))
+
+
+def test_the_blockwise_hessian_is_jaxs(problem, truth, rng):
+    """The gradient and Hessian from each state's 5k × 5k blocks in β and the chain rule
+    (``likelihood_derivatives``) against JAX's forward-over-reverse Hessian of the whole,
+    at the truth and at a point far from it; the spindle's states hold 1 to 3
+    constraints, so each kind of batch is checked. The mode search's derivatives of
+    −log posterior add the prior's 1/L² on every length. The general path has no blocks."""
+    layout = make_layout(problem)
+    assert sorted(b.xi.shape[0] for b in layout.batches) == [1, 2, 3]
+    hessian = jax.jit(jax.hessian(lambda x: log_likelihood(layout, x)))
+    gradient = jax.jit(jax.grad(lambda x: log_likelihood(layout, x)))
+    precision = np.zeros(layout.size)
+    precision[layout.length_index] = 1.0 / 0.5**2
+    for flat in (true_flat(layout, truth), rng.normal(size=layout.size) * 0.3):
+        flat = jnp.asarray(flat)
+        expected_h, expected_g = np.asarray(hessian(flat)), np.asarray(gradient(flat))
+        h_scale, g_scale = np.abs(expected_h).max(), np.abs(expected_g).max()
+        g, h = likelihood_derivatives(layout, flat)
+        np.testing.assert_allclose(h, expected_h, rtol=1e-9, atol=1e-12 * h_scale)
+        np.testing.assert_allclose(h, h.T, rtol=0, atol=1e-12 * h_scale)
+        np.testing.assert_allclose(g, expected_g, rtol=1e-9, atol=1e-12 * g_scale)
+        g, h = _gradient_and_hessian(flat, layout, 0.5)
+        expected_h = np.diag(precision) - expected_h
+        np.testing.assert_allclose(h, expected_h, rtol=1e-9, atol=1e-12 * h_scale)
+        expected_g = precision * np.asarray(flat) - expected_g
+        np.testing.assert_allclose(g, expected_g, rtol=1e-9, atol=1e-12 * g_scale)
+    with pytest.raises(ValueError, match="fast path"):
+        likelihood_derivatives(make_layout(problem, fast=False), flat)

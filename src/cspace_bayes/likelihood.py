@@ -44,6 +44,7 @@ __all__ = [
     "Layout",
     "constraint_params",
     "constraint_sd",
+    "likelihood_derivatives",
     "log_likelihood",
     "make_layout",
     "squared_distances",
@@ -430,3 +431,73 @@ def squared_distances(layout: Layout, flat) -> list[np.ndarray]:
 def _squared_terms(layout: Layout, flat):
     """−2 × the per-sample log-likelihood terms, compiled (one pass, not op by op)."""
     return [-2.0 * t for t in log_likelihood(layout, flat, per_sample=True)]
+
+
+def _batch_terms(batch: Batch, betas, noise_var):
+    """The sum of a batch's log-likelihood terms from each sample's own β, (k, 5, n)."""
+    r = jnp.sum(batch.xi * betas, axis=1)  # (k, n)
+    g = jnp.sum(batch.jac * betas[:, :, None], axis=1)  # (k, 4, n)
+    s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
+    return -0.5 * jnp.sum(_whiten(r, s) ** 2)
+
+
+def _run_sums(batch: Batch, x):
+    """``x`` (..., n) summed over each run of a batch: one (...) array per run."""
+    out, start = [], 0
+    for _, count in batch.runs:
+        out.append(jnp.sum(x[..., start : start + count], axis=-1))
+        start += count
+    return out
+
+
+@jax.jit
+def likelihood_derivatives(layout: Layout, flat):
+    r"""The gradient and Hessian of :func:`log_likelihood` in the flat vector, fast path.
+
+    Each sample's term depends on the flat vector only through the β of its state's
+    k constraints (5k numbers), so its Hessian there is a 5k × 5k block; summed over
+    the samples of each run and placed by the run's constraints, the blocks give the
+    Hessian :math:`H_B` in every constraint's β, and
+
+    .. math::
+
+        \nabla^2_x \log L = J^\top H_B J + \sum_{a,m} g_{B,am}\,\nabla^2_x \beta_{am}(x),
+        \qquad J = \partial\beta/\partial x,\ g_B = \partial\log L/\partial\beta,
+
+    which costs 5k directional derivatives of each batch's gradient rather than one
+    per entry of the flat vector (32 on the simulated spindle) of the whole.
+    """
+    if layout.batches is None:
+        raise ValueError("likelihood_derivatives needs the fast path (layout.batches)")
+    m = len(layout.constraints)
+    noise_var = jnp.asarray(layout.noise_var)
+
+    def betas_of(x):
+        return _betas_t(layout, constraint_params(layout, x))  # (5, m)
+
+    betas_t = betas_of(flat)
+    grad_b = jnp.zeros((5, m))
+    hess_b = jnp.zeros((5, m, 5, m))
+    for batch in layout.batches:
+        k = batch.xi.shape[0]
+        betas = jnp.stack([batch.slot_betas(betas_t, j) for j in range(k)])  # (k, 5, n)
+        gradient = jax.grad(_batch_terms, argnums=1)
+
+        def column(tangent, batch=batch, betas=betas, gradient=gradient):
+            tangent = jnp.broadcast_to(tangent[:, :, None], betas.shape)
+            return jax.jvp(lambda b: gradient(batch, b, noise_var), (betas,), (tangent,))[1]
+
+        grad = gradient(batch, betas, noise_var)  # (k, 5, n)
+        columns = jax.vmap(column)(jnp.eye(5 * k).reshape(5 * k, k, 5))  # (5k, k, 5, n)
+        for (key, _), g_run, h_run in zip(
+            batch.runs, _run_sums(batch, grad), _run_sums(batch, columns), strict=True
+        ):
+            h_run = h_run.reshape(k, 5, k, 5)  # [slot, coefficient] of the column, of the row
+            for j, c in enumerate(key):
+                grad_b = grad_b.at[:, c].add(g_run[j])
+                for i, d in enumerate(key):
+                    hess_b = hess_b.at[:, d, :, c].add(h_run[j, :, i, :].T)
+    jac = jax.jacfwd(betas_of)(flat).reshape(5 * m, -1)  # (5m, size)
+    curvature = jax.hessian(lambda x: jnp.sum(jax.lax.stop_gradient(grad_b) * betas_of(x)))(flat)
+    hessian = jac.T @ hess_b.reshape(5 * m, 5 * m) @ jac + curvature
+    return jac.T @ grad_b.reshape(-1), hessian

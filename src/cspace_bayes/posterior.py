@@ -27,6 +27,7 @@ from scipy.optimize import least_squares, minimize
 from cspace_bayes.likelihood import (
     Layout,
     constraint_sd,
+    likelihood_derivatives,
     log_likelihood,
     whitened_residuals,
 )
@@ -111,8 +112,14 @@ _objective_value = jax.jit(_objective, static_argnums=2)
 
 
 def _gradient_and_hessian(flat, layout: Layout, length_scale: float):
-    """The gradient and the Hessian of the objective from one forward-over-reverse pass
-    (one compilation instead of two)."""
+    """The gradient and the Hessian of the objective: on the fast path from the
+    likelihood's per-state blocks (:func:`~cspace_bayes.likelihood.likelihood_derivatives`,
+    about 3 times faster on the simulated spindle), otherwise from one
+    forward-over-reverse pass (one compilation instead of two)."""
+    if layout.batches is not None:
+        gradient, hessian = likelihood_derivatives(layout, flat)
+        lengths = jnp.zeros(layout.size).at[layout.length_index].set(1.0 / length_scale**2)
+        return lengths * flat - gradient, jnp.diag(lengths) - hessian
 
     def gradient_twice(x):
         g = jax.grad(_objective)(x, layout, length_scale)
