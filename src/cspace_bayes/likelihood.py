@@ -306,20 +306,21 @@ def _group_whitened(phis, q, params, noise_var, hold=False):
     return _whiten(r.T, _held(state_covariance(g, noise_var), hold))
 
 
-def _batch_gradients(batch: Batch, betas_t):
+def _sample_betas(batch: Batch, betas_t) -> list:
+    """Each slot's β per sample, k arrays (5, n), from ``betas_t`` (5, m) per constraint."""
+    return [batch.slot_betas(betas_t, j) for j in range(batch.xi.shape[0])]
+
+
+def _batch_gradients(batch: Batch, betas):
     r""":math:`G = \partial r/\partial q` of every sample of a batch, (k, 4, n), from
-    the precomputed moments; ``betas_t`` (5, m) per constraint."""
-    k = batch.xi.shape[0]
-    return jnp.stack(
-        [jnp.sum(batch.jac[j] * batch.slot_betas(betas_t, j)[:, None], axis=0) for j in range(k)]
-    )
+    the precomputed moments; ``betas`` each slot's β per sample (:func:`_sample_betas`)."""
+    return jnp.stack([jnp.sum(batch.jac[j] * b[:, None], axis=0) for j, b in enumerate(betas)])
 
 
-def _batch_whitened(batch: Batch, betas_t, noise_var, hold=False):
-    """The same from the precomputed moments; ``betas_t`` (5, m) per constraint."""
-    k = batch.xi.shape[0]
-    r = jnp.stack([jnp.sum(batch.xi[j] * batch.slot_betas(betas_t, j), axis=0) for j in range(k)])
-    g = _batch_gradients(batch, betas_t)
+def _batch_whitened(batch: Batch, betas, noise_var, hold=False):
+    """The same from the precomputed moments; ``betas`` as for :func:`_batch_gradients`."""
+    r = jnp.stack([jnp.sum(batch.xi[j] * b, axis=0) for j, b in enumerate(betas)])
+    g = _batch_gradients(batch, betas)
     s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
     return _whiten(r, _held(s, hold))
 
@@ -352,7 +353,7 @@ def state_gradients(layout: Layout, flat):
     betas_t = _betas_t(layout, params)
     out = [None] * len(layout.groups)
     for batch in layout.batches:
-        g = _batch_gradients(batch, betas_t)
+        g = _batch_gradients(batch, _sample_betas(batch, betas_t))
         start = 0
         for i in batch.members:
             n = layout.groups[i].q.shape[0]
@@ -379,7 +380,8 @@ def whitened_residuals(layout: Layout, flat, hold_covariance: bool = False):
     if layout.batches is not None:
         betas_t = _betas_t(layout, params)
         return [
-            _batch_whitened(batch, betas_t, noise_var, hold_covariance) for batch in layout.batches
+            _batch_whitened(batch, _sample_betas(batch, betas_t), noise_var, hold_covariance)
+            for batch in layout.batches
         ]
     out = []
     for group in layout.groups:
@@ -435,10 +437,7 @@ def _squared_terms(layout: Layout, flat):
 
 def _batch_terms(batch: Batch, betas, noise_var):
     """The sum of a batch's log-likelihood terms from each sample's own β, (k, 5, n)."""
-    r = jnp.sum(batch.xi * betas, axis=1)  # (k, n)
-    g = jnp.sum(batch.jac * betas[:, :, None], axis=1)  # (k, 4, n)
-    s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
-    return -0.5 * jnp.sum(_whiten(r, s) ** 2)
+    return -0.5 * jnp.sum(_batch_whitened(batch, list(betas), noise_var) ** 2)
 
 
 def _run_sums(batch: Batch, x):
@@ -480,7 +479,7 @@ def likelihood_derivatives(layout: Layout, flat):
     hess_b = jnp.zeros((5, m, 5, m))
     for batch in layout.batches:
         k = batch.xi.shape[0]
-        betas = jnp.stack([batch.slot_betas(betas_t, j) for j in range(k)])  # (k, 5, n)
+        betas = jnp.stack(_sample_betas(batch, betas_t))  # (k, 5, n)
         gradient = jax.grad(_batch_terms, argnums=1)
 
         def column(tangent, batch=batch, betas=betas, gradient=gradient):
