@@ -119,7 +119,7 @@ def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
         return stuck if len(calls) == 1 else find_mode(layout, start, length_scale)
 
     monkeypatch.setattr(fit_module, "find_mode", first_stuck)
-    found, table = search_mode(layout, start, 1.0)
+    found, table, _ = search_mode(layout, start, 1.0)
     assert len(calls) == 3
     # the first-order distance fails at such a point, so state 28 also looks misfit
     # there, and the misfit states' features move too

@@ -119,7 +119,7 @@ def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # The grid's best point (0.6, 0.0): d, which j's data fix, within half a grid step;
     # c, along the floor, which a narrow sweep of θ leaves loose, within 0.2 m.
     assert abs(moved[3] - J[2]) <= 0.05 and abs(moved[2] - J[1]) <= 0.2, moved[2:4]
-    found, table = search_mode(layout, flat, 1.0)
+    found, table, _ = search_mode(layout, flat, 1.0)
     assert "; searched again with vertex j (misfit 66); moved on a grid: " in found.message
     assert "kept: log posterior" in found.message
     assert not table.misfit.any()

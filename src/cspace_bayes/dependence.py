@@ -105,9 +105,7 @@ def weaker_features(layout: Layout, table: pd.DataFrame) -> tuple[list[int], lis
     restart moves to part each dependent pair of ``table``: those of the pair's
     constraint with fewer samples (the later one on a tie) that the other does not use.
     """
-    samples = np.zeros(len(layout.constraints), dtype=int)
-    for group in layout.groups:
-        samples[list(group.constraints)] += len(group.q)
+    samples = layout.constraint_samples
     vertices, edges = set(), set()
     for j, k in dependent_pairs(table):
         weak, strong = (j, k) if samples[j] < samples[k] else (k, j)

@@ -90,7 +90,9 @@ def _grid_restart(layout: Layout, flat, vertices, edges, length_scale: float) ->
     return x
 
 
-def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.DataFrame]:
+def search_mode(
+    layout: Layout, start, length_scale: float
+) -> tuple[Mode, pd.DataFrame, pd.DataFrame]:
     """The posterior mode from ``start``, searched again where it leaves a state misfit
     or two constraints of a state one surface.
 
@@ -122,7 +124,8 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
     restart of vertex c and edge 15 reached the mode that the truth leads to (−4 710.3
     and −4 557.6), the centre's worse ones (−9 814, −39 406).
 
-    Returns the mode and its :func:`~cspace_bayes.misfit.state_fit` table.
+    Returns the mode, its :func:`~cspace_bayes.misfit.state_fit` table and its
+    :func:`~cspace_bayes.dependence.dependence` table.
     """
     found = find_mode(layout, start, length_scale)
     table = state_fit(layout, found.flat)
@@ -131,7 +134,7 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
     weak_v, weak_e = weaker_features(layout, pairs)
     vertices, edges = sorted({*misfit_v, *weak_v}), sorted({*misfit_e, *weak_e})
     if not (vertices or edges):
-        return found, table
+        return found, table, pairs
     slots = [2 * v for v in vertices] + [2 * len(layout.vertices) + 2 * e for e in edges]
     moved = _grid_restart(layout, found.flat, vertices, edges, length_scale)
     centre = np.array(found.flat)
@@ -148,7 +151,7 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
         why.append(f"dependent {'; '.join(dependent_text(pairs, layout.constraints))}")
 
     stuck = bool(pairs.dependent.any())
-    best, best_dependent = found, stuck
+    best, best_dependent, best_pairs = found, stuck, pairs
     message = f"; searched again with {', '.join(names)} ({'; '.join(why)})"
     evaluations = found.evaluations
     for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
@@ -157,19 +160,20 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, pd.Da
             restart[first : first + 2] = point[first : first + 2]
         again = find_mode(layout, restart, length_scale)
         evaluations += again.evaluations
-        dependent = bool(dependence(layout, again.flat).dependent.any())
+        again_pairs = dependence(layout, again.flat)
+        dependent = bool(again_pairs.dependent.any())
         message += f"; {how}: log posterior {again.log_posterior:.6g}"
         message += f"{', a dependent pair' * dependent} ({again.message})"
         # without a dependent pair where the best has one, else higher beyond rounding
         if (not dependent, again.log_posterior - 1e-6) > (not best_dependent, best.log_posterior):
-            best, best_dependent = again, dependent
+            best, best_dependent, best_pairs = again, dependent, again_pairs
     first = f"{found.message} (log posterior {found.log_posterior:.6g}"
     first += f"{', a dependent pair' * stuck})"
     message = f"{first}{message}; kept: " + (
         "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
     )
     best = best._replace(message=message, evaluations=evaluations)
-    return best, table if best is found else state_fit(layout, best.flat)
+    return best, table if best is found else state_fit(layout, best.flat), best_pairs
 
 
 def fit(
@@ -218,7 +222,7 @@ def fit(
     length_scale = problem.task.length_scale
     layout = make_layout(problem, mode)
     start = initial_flat(layout, starting_estimates(problem), length_scale)
-    found, fitness = search_mode(layout, start, length_scale)
+    found, fitness, pairs = search_mode(layout, start, length_scale)
     misfits = misfit_text(fitness, problem.constraints)
     if misfits:
         warnings.warn(
@@ -228,7 +232,6 @@ def fit(
             MisfitWarning,
             stacklevel=2,
         )
-    pairs = dependence(layout, found.flat)
     dependent = dependent_text(pairs, problem.constraints)
     if dependent:
         warnings.warn(

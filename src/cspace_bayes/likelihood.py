@@ -135,6 +135,14 @@ class Layout:
         return 2 * len(self.vertices) + 2 * len(self.edges)
 
     @property
+    def constraint_samples(self) -> np.ndarray:
+        """How many samples each constraint's states hold, (m,) integers."""
+        samples = np.zeros(len(self.constraints), dtype=int)
+        for group in self.groups:
+            samples[list(group.constraints)] += len(group.q)
+        return samples
+
+    @property
     def length_index(self) -> np.ndarray:
         """Positions of the lengths (every c, d and b) in the flat vector; the rest are angles."""
         nv = 2 * len(self.vertices)

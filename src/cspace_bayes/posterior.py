@@ -60,10 +60,7 @@ def initial_flat(layout: Layout, params: np.ndarray, length_scale: float) -> np.
     among those that use it; lengths beyond three prior scales are pulled back
     to the prior's centre (TLS on narrow data can be metres off).
     """
-    sizes = np.zeros(len(layout.constraints))
-    for group in layout.groups:
-        sizes[list(group.constraints)] += len(group.q)
-    order = np.argsort(-sizes, kind="stable")
+    order = np.argsort(-layout.constraint_samples, kind="stable")
     vertex_cd = np.zeros((len(layout.vertices), 2))
     edge = np.zeros((len(layout.edges), 2))
     seen_v, seen_e = set(), set()
