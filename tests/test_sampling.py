@@ -83,8 +83,9 @@ def test_where_the_laplace_approximation_holds_the_ratios_are_near_one():
 
 
 def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
-    """Two blocks (vertex j loose): the main layout's likelihood is evaluated with the loose
-    coordinates held, which must change neither the value nor any derivative."""
+    """Two blocks (vertex j loose): the density summed over the two layouts is the whole
+    density, in value and gradient; the loose kernel's conditional differs from it by a
+    term constant in the loose block."""
     problem = three_data(1)
     layout, found = mode_of(problem)
     coords = coordinates(layout, found)
@@ -101,6 +102,18 @@ def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
     grads = jax.grad(_blocked_log_density, argnums=2)(layouts, white, zs, 1.0)
     for index, chol, grad in zip(white.blocks, white.chols, grads, strict=True):
         np.testing.assert_allclose(grad, chol.T @ grad_y[index], rtol=1e-9, atol=1e-9)
+    # The loose kernel's conditional: the whole density less a term that the loose block
+    # does not move (the likelihood of the states without j-10), with its gradient.
+    gap = whole - _blocked_log_density(layouts, white, zs, 1.0, conditional=True)
+    assert abs(gap) > 1.0  # the left-out term is there to leave out
+    moved = [zs[0], zs[1] + jnp.asarray(rng.normal(size=len(blocks[1])))]
+    moved_whole = _blocked_log_density(layouts, white, moved, 1.0)
+    moved_gap = moved_whole - _blocked_log_density(layouts, white, moved, 1.0, conditional=True)
+    assert moved_whole != whole
+    np.testing.assert_allclose(moved_gap, gap, rtol=1e-12)
+    loose_grad = jax.grad(_blocked_log_density, argnums=2)(layouts, white, moved, 1.0, True)[1]
+    whole_grad = jax.grad(_blocked_log_density, argnums=2)(layouts, white, moved, 1.0)[1]
+    np.testing.assert_allclose(loose_grad, whole_grad, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("chain_method", ["parallel", "vectorized"])

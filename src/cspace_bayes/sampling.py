@@ -23,10 +23,15 @@ given the rest (Metropolis-within-Gibbs: each kernel leaves its conditional inva
 so the pair leaves the posterior invariant), each kernel adapting its own step size
 and dense mass matrix, each block whitened by the Laplace covariance of its
 conditional. The rest then takes the steps that its near-Gaussian conditional allows.
+The loose block's kernel evaluates only the terms of the log density that its
+coordinates move (the likelihood of the states with a loose feature's constraint,
+the prior and the Jacobian): the states without one are most of the data, and their
+likelihood is a constant of its conditional.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import warnings
@@ -246,38 +251,42 @@ def _y(white: Whitening, zs):
 SITES = ("z", "z_loose")
 
 
-def _split_log_density(layouts, y, y_held, alpha0, length_scale):
-    """The log density with the main layout's likelihood at ``y_held``, the loose
-    block's coordinates held constant (its groups use none of them, so this is exact
-    and spares the loose block's transitions that gradient)."""
-    main, loose = layouts  # the same features: one flat vector serves both
-    flat = _flat_from_y(main, y, alpha0)
-    return (
-        log_likelihood(main, _flat_from_y(main, y_held, alpha0))
-        + log_likelihood(loose, flat)
-        + log_prior(main, flat, length_scale)
-        + _log_jacobian(main, y)
-    )
+def _blocked_log_density(layouts, white: Whitening, zs, length_scale, conditional=False):
+    """The log density at whitened coordinates ``zs``, one array per block.
 
-
-def _blocked_log_density(layouts, white: Whitening, zs, length_scale):
+    With two blocks, ``layouts`` holds the groups without and with a loose feature's
+    constraint (the same features: one flat vector serves both). ``conditional`` keeps
+    only the terms that vary with the loose block's coordinates: the likelihood of the
+    groups with a loose feature's constraint, the prior and the angle map's Jacobian.
+    The likelihood of the other groups uses none of the loose coordinates, so given the
+    main block it is a constant; the loose block's conditional is the same without it,
+    and its kernel never computes it.
+    """
     y = _y(white, zs)
     if len(layouts) == 1:
         return _log_density_y(layouts[0], y, white.alpha0, length_scale)
-    held = y.at[white.blocks[1]].set(jax.lax.stop_gradient(y[white.blocks[1]]))
-    return _split_log_density(layouts, y, held, white.alpha0, length_scale)
+    main, loose = layouts
+    flat = _flat_from_y(main, y, white.alpha0)
+    value = log_likelihood(loose, flat) + log_prior(main, flat, length_scale)
+    value = value + _log_jacobian(main, y)
+    if not conditional:
+        value = value + log_likelihood(main, flat)
+    return value
 
 
-_blocked_log_density_jit = jax.jit(_blocked_log_density, static_argnums=3)
+_blocked_log_density_jit = jax.jit(_blocked_log_density, static_argnums=(3, 4))
 
 
-def whitened_model(layouts: tuple, white: Whitening, length_scale: float):
+def whitened_model(layouts: tuple, white: Whitening, length_scale: float, conditional=False):
     r"""The posterior as a numpyro model in whitened coordinates, one site per block.
 
     Sites ``z`` (and ``z_loose`` with two blocks) have an improper flat base measure;
     the whole log density enters as one ``numpyro.factor``. ``layouts`` holds the
     layout (one block) or the layouts of the states without and with a loose
     feature's constraint (two blocks); the data travel in them, model arguments.
+    With ``conditional`` (two blocks), the density lacks the likelihood of the states
+    without a loose feature's constraint: the loose block's conditional, up to a
+    constant (:func:`_blocked_log_density`).
     """
     zs = [
         numpyro.sample(
@@ -285,7 +294,27 @@ def whitened_model(layouts: tuple, white: Whitening, length_scale: float):
         )
         for name, index in zip(SITES, white.blocks, strict=False)
     ]
-    numpyro.factor("log_density", _blocked_log_density_jit(layouts, white, zs, length_scale))
+    density = _blocked_log_density_jit(layouts, white, zs, length_scale, conditional)
+    numpyro.factor("log_density", density)
+
+
+class _ConditionalNUTS(NUTS):
+    """A NUTS block of numpyro's ``Gibbs`` that runs on a model of its own conditional.
+
+    ``Gibbs`` builds every block on one model and conditions it on the sites that the
+    block does not own (``wrap_model``); this kernel is built on that model, for the
+    check, and binds the wrapper to ``conditional`` instead: a model with the same sites
+    whose log density differs from the model's by a term that is constant in this
+    block's sites, which the kernel then never computes.
+    """
+
+    def __init__(self, model, conditional, **settings):
+        super().__init__(model, **settings)
+        self._conditional = conditional
+        self._settings = settings
+
+    def wrap_model(self, wrapper):
+        return NUTS(wrapper(self._conditional), **self._settings)
 
 
 class Samples(NamedTuple):
@@ -471,7 +500,8 @@ def run_nuts(
     if loose:
         main_kernel = NUTS(whitened_model, target_accept_prob=TARGET_ACCEPT, **settings)
         settings["max_tree_depth"] = min(max_tree_depth, LOOSE_TREE_DEPTH)
-        loose_kernel = NUTS(whitened_model, **settings)
+        conditional = functools.partial(whitened_model, conditional=True)
+        loose_kernel = _ConditionalNUTS(whitened_model, conditional, **settings)
         kernel = _TickingGibbs([(main_kernel, [SITES[0]]), (loose_kernel, [SITES[1]])])
     else:
         kernel = _TickingNUTS(whitened_model, target_accept_prob=TARGET_ACCEPT, **settings)
