@@ -75,7 +75,8 @@ __all__ = [
 LOOSE_RATIO = 100.0
 #: Tree depth of the loose block's NUTS (trajectories of at most 31 steps). Its chains
 #: do not mix at any depth tried (the constraints are flagged by R-hat and by their
-#: sds); deeper trees there would cost most of the run and leave that unchanged.
+#: sds): on the simulated spindle, seed 0, depth 7 doubled the loose parameters'
+#: bulk ESS (about 10 to 16–22 of 4000 draws) for half as much time again.
 LOOSE_TREE_DEPTH = 5
 #: The acceptance rate that the step size of the main block is adapted to (numpyro's
 #: default is 0.8). The main block's conditional is close to Gaussian at the mode, but
