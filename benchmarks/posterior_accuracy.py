@@ -13,9 +13,9 @@ truth; the mean wall time per fit (compilation included); for nuts also the medi
 over seeds of the largest R-hat and of the smallest bulk ESS of (b, c, d, e, f), of
 that ESS per second of the whole fit, and of the divergent transitions per fit (of the
 main block, and of the block of loose features: cspace_bayes.sampling); how
-many seeds' mode searches ran again because a state was misfit (cspace_bayes.misfit)
-or two surfaces of a state were one (cspace_bayes.dependence), and the largest mean
-squared distance of a state.
+many seeds' mode searches ran again because a state was misfit or beyond the noise
+(cspace_bayes.misfit) or two surfaces of a state were one (cspace_bayes.dependence),
+and the largest mean squared distance of a state.
 """
 
 import argparse
@@ -162,10 +162,13 @@ def print_table(errors, bound, args):
     if "misfit_states" in errors:
         per_seed = errors.groupby("seed").first()
         restarted = per_seed.mode_search.str.contains(r"\(misfit ").sum()
+        beyond = per_seed.mode_search.str.contains(r"(?:\(|; )beyond the noise").sum()
         parted = per_seed.mode_search.str.contains(r"(?:\(|; )dependent ").sum()
         misfit = per_seed.misfit_states.map(lambda v: isinstance(v, str) and v != "").sum()
         print(
-            f"mode searched again: {restarted} seeds for a misfit state, {parted} for two "
+            f"mode searched again: {restarted} seeds for a misfit state, {beyond} for a "
+            f"state only a little beyond the noise (cspace_bayes.misfit.unexplained), "
+            f"{parted} for two "
             f"surfaces of a state made one (cspace_bayes.dependence); a state still misfit: "
             f"{misfit} seeds; largest mean squared distance of a state: median "
             f"{per_seed.worst_mean_d2.median():.2f}, max {per_seed.worst_mean_d2.max():.2f}"

@@ -10,13 +10,21 @@ from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, add_xla_flag  # (the packa
 # chain method spreads the chains over them (JAX reads this once, when it starts).
 add_xla_flag(DEVICE_COUNT_FLAG, "2")
 
-from cspace_bayes.simulate import simulate_spindle  # noqa: E402
+
+@pytest.fixture(scope="session")
+def spindle_paths():
+    """The simulated spindle's noise-free paths (about 8 s to make, so made once)."""
+    from cspace_bayes.simulate import true_paths
+
+    return true_paths()
 
 
 @pytest.fixture(scope="session")
-def spindle():
-    """The simulated spindle task with seed 0 (about 8 s to make, so made once)."""
-    return simulate_spindle(seed=0)
+def spindle(spindle_paths):
+    """The simulated spindle task with seed 0 (``simulate_spindle(seed=0)``)."""
+    from cspace_bayes.simulate import measure
+
+    return measure(spindle_paths, 0)
 
 
 @pytest.fixture

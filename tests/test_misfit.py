@@ -1,6 +1,7 @@
 """The chi-squared test of each state's fit, and the second mode search that it triggers."""
 
 import dataclasses
+import re
 
 import jax.numpy as jnp
 import numpy as np
@@ -14,7 +15,7 @@ from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import MisfitWarning
 from cspace_bayes.fit import fit, search_mode, starting_estimates
 from cspace_bayes.likelihood import log_likelihood, make_layout, squared_distances
-from cspace_bayes.misfit import MISFIT_RATIO, private_features, state_fit
+from cspace_bayes.misfit import MISFIT_P, MISFIT_RATIO, private_features, state_fit, unexplained
 from cspace_bayes.models import MODELS
 from cspace_bayes.posterior import find_mode, initial_flat
 from cspace_bayes.task import Constraint, Feature
@@ -125,6 +126,45 @@ def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     assert not table.misfit.any()
     best = find_mode(layout, initial_flat(layout, TRUTH, 1.0), 1.0)
     np.testing.assert_allclose(found.flat, best.flat, atol=1e-7)
+
+
+def test_a_state_beyond_the_noise_by_chance_is_unexplained_and_its_features_searchable():
+    problem = three_data(0)
+    layout = make_layout(problem)
+    table = state_fit(layout, initial_flat(layout, TRUTH, 1.0))
+    table["p_value"] = [0.5, 3e-5, 0.2]  # state 9 (b-8): beyond chance, not misfit
+    table["mean_d2"] = [1.0, 1.3, 1.0]
+    np.testing.assert_array_equal(unexplained(table), [False, True, False])
+    assert not table.misfit.any()
+    assert private_features(layout, table) == ([], [])
+    # b-8 is state 9's only constraint; its vertex b is b-10's too, its edge 8 its own.
+    assert private_features(layout, table, unexplained(table)) == ([], [1])
+    table.loc[1, "p_value"] = MISFIT_P  # the test is strict
+    assert not unexplained(table).any()
+
+
+def test_a_local_mode_a_little_beyond_the_noise_is_searched_again(spindle_paths):
+    """Seed 15 of the simulated spindle: the first search leaves g-5 0.3 m and 60° off
+    with Laplace sds of 2.5 mm and its one state, 29, at a mean squared distance of 1.3
+    (measured; p = 7e-6): not misfit (under 2), yet far below the mode that the
+    truth leads to, which the grid's restart of g-5's features reaches."""
+    from cspace_bayes.simulate import measure
+
+    sim = measure(spindle_paths, 15)
+    problem = build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
+    layout = make_layout(problem)
+    start = initial_flat(layout, starting_estimates(problem), 1.0)
+    found, table, _ = search_mode(layout, start, 1.0)
+    assert "searched again with vertex 5, edge 10, edge g (beyond the noise, p < 1e-04: 29)" in (
+        found.message
+    )
+    first = float(re.search(r"\(log posterior (-?[\d.]+)\)", found.message).group(1))
+    assert found.log_posterior > first + 50  # measured: -4697.97 against -4795.57
+    assert float(table.set_index("state").loc["29", "mean_d2"]) < 1.1  # measured 0.90
+    assert not unexplained(table).any()
+    truth = sim.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
+    best = find_mode(layout, initial_flat(layout, truth, 1.0), 1.0)
+    assert abs(found.log_posterior - best.log_posterior) < 1e-6
 
 
 def test_a_wrong_contact_label_warns_and_flags_the_state():

@@ -28,7 +28,13 @@ from cspace_bayes.errors import (
 )
 from cspace_bayes.fns import fns_params
 from cspace_bayes.likelihood import Layout, constraint_params, make_layout
-from cspace_bayes.misfit import misfit_text, private_features, state_fit
+from cspace_bayes.misfit import (
+    MISFIT_P,
+    misfit_text,
+    private_features,
+    state_fit,
+    unexplained,
+)
 from cspace_bayes.models import PARAMETER_NAMES
 from cspace_bayes.orientation import flip, orient_all
 from cspace_bayes.posterior import (
@@ -99,9 +105,11 @@ def search_mode(
     After :func:`~cspace_bayes.posterior.find_mode`, :func:`~cspace_bayes.misfit.state_fit`
     tests whether the mode explains every state's data, and
     :func:`~cspace_bayes.dependence.dependence` whether the constraints of each state
-    are still distinct surfaces at its data. Where some state is misfit, or some pair
-    dependent, the search runs twice more from ``start``, with each feature that only
-    misfit states' constraints use, and each feature of a dependent pair's weaker
+    are still distinct surfaces at its data. Where some state's distances are beyond
+    what the noise explains (:func:`~cspace_bayes.misfit.unexplained`: misfit, or
+    only a little off but beyond chance), or some pair dependent, the search runs
+    twice more from ``start``, with each feature that only such states'
+    constraints use, and each feature of a dependent pair's weaker
     constraint that the other does not use
     (:func:`~cspace_bayes.dependence.weaker_features`), moved (1) to the best point
     of a grid (a vertex's (c, d) over ±2 prior scales, an edge's offset likewise and
@@ -130,7 +138,8 @@ def search_mode(
     found = find_mode(layout, start, length_scale)
     table = state_fit(layout, found.flat)
     pairs = dependence(layout, found.flat)
-    misfit_v, misfit_e = private_features(layout, table)
+    suspect = unexplained(table)
+    misfit_v, misfit_e = private_features(layout, table, suspect)
     weak_v, weak_e = weaker_features(layout, pairs)
     vertices, edges = sorted({*misfit_v, *weak_v}), sorted({*misfit_e, *weak_e})
     if not (vertices or edges):
@@ -146,7 +155,11 @@ def search_mode(
     names += [f"edge {layout.edges[e].name}" for e in edges]
     why = []
     if misfit_v or misfit_e:
-        why.append(f"misfit {', '.join(table.state[table.misfit])}")
+        if table.misfit.any():
+            why.append(f"misfit {', '.join(table.state[table.misfit])}")
+        beyond = suspect & ~table.misfit.to_numpy()
+        if beyond.any():
+            why.append(f"beyond the noise, p < {MISFIT_P:.0e}: {', '.join(table.state[beyond])}")
     if weak_v or weak_e:
         why.append(f"dependent {'; '.join(dependent_text(pairs, layout.constraints))}")
 

@@ -36,6 +36,7 @@ __all__ = [
     "misfit_text",
     "private_features",
     "state_fit",
+    "unexplained",
 ]
 
 MISFIT_RATIO = 2.0
@@ -75,17 +76,38 @@ def state_fit(layout: Layout, flat) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(STATE_FIT_COLUMNS))
 
 
-def misfit_constraints(table: pd.DataFrame) -> list[int]:
-    """Indices of the constraints of every misfit state in ``table`` (from :func:`state_fit`)."""
-    return sorted({k for row in table[table.misfit].constraints for k in row})
+def misfit_constraints(table: pd.DataFrame, states=None) -> list[int]:
+    """Indices of the constraints of every misfit state in ``table`` (from :func:`state_fit`),
+    or of the states that the boolean mask ``states`` (one per row) marks."""
+    states = table.misfit if states is None else states
+    return sorted({k for row in table[np.asarray(states, dtype=bool)].constraints for k in row})
 
 
-def private_features(layout: Layout, table: pd.DataFrame) -> tuple[list[int], list[int]]:
-    """Vertices and edges (indices into ``layout.vertices`` / ``layout.edges``) that only
-    constraints of misfit states use: the ones that a restart may move without
-    undoing what the other constraints determine.
+def unexplained(table: pd.DataFrame) -> np.ndarray:
+    """The states (a boolean mask over the rows of ``table``, from :func:`state_fit`) whose
+    distances chance alone would rarely give, :math:`p <` :data:`MISFIT_P`, however
+    small the excess.
+
+    The mode search looks again at these, not only at the misfit ones: a local mode
+    can explain a state only a little worse than the noise does. On seed 15 of the
+    simulated spindle the first search left g-5 at a point 0.3 m and 60° from the
+    truth, with Laplace sds of 2.5 mm and state 29 (b-10, g-5) at a mean squared
+    distance of 1.30 over 240 samples (p = 7e-6): not misfit, yet 98 below the log
+    posterior of the mode that the truth leads to, which the grid's restart then
+    reached. Only states beyond :data:`MISFIT_RATIO` as well are called misfit.
     """
-    bad = set(misfit_constraints(table))
+    return np.asarray(table.p_value < MISFIT_P, dtype=bool)
+
+
+def private_features(
+    layout: Layout, table: pd.DataFrame, states=None
+) -> tuple[list[int], list[int]]:
+    """Vertices and edges (indices into ``layout.vertices`` / ``layout.edges``) that only
+    constraints of misfit states use (or of the states that the boolean mask
+    ``states`` marks): the ones that a restart may move without undoing what the
+    other constraints determine.
+    """
+    bad = set(misfit_constraints(table, states))
     good = set(range(len(layout.constraints))) - bad
     vertices = {layout.vertex_of[k] for k in bad} - {layout.vertex_of[k] for k in good}
     edges = {layout.edge_of[k] for k in bad} - {layout.edge_of[k] for k in good}
