@@ -1,6 +1,7 @@
 """NUTS in one block or two: which features are loose, the split density, the two-block
 sampler's wiring, chains spread over devices, and where its figures count in the flags."""
 
+import functools
 import math
 import types
 
@@ -9,6 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from numpyro.infer import NUTS, Gibbs
+from numpyro.infer.gibbs import GIBBS_SITES_KWARG
+from numpyro.infer.util import log_density
 
 from cspace_bayes.diagnostics import _run_figures
 from cspace_bayes.fit import search_mode, starting_estimates
@@ -18,6 +22,7 @@ from cspace_bayes.sampling import (
     LOOSE_RATIO,
     Coordinates,
     _blocked_log_density,
+    _ConditionalNUTS,
     _inverse_root,
     _log_density_y,
     _split,
@@ -29,6 +34,7 @@ from cspace_bayes.sampling import (
     profile_ratios,
     run_nuts,
     spread_chains,
+    whitened_model,
     whitening,
 )
 from tests.test_misfit import three_data
@@ -159,6 +165,32 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     assert "800/800" in capsys.readouterr().err  # numpyro's bar, or ours under a chain method
     assert one.loose_features == () and "loose_diverging" not in one.stats
     np.testing.assert_allclose(one.params[..., :3].std(axis=(0, 1)), 1.0, rtol=0.15)
+
+
+def test_the_loose_block_runs_on_its_conditional_in_numpyros_gibbs(rng):
+    """Gibbs builds both blocks on one model and conditions each on the other block's
+    site; the loose kernel must then evaluate the conditional density (without the
+    likelihood of the states that use no loose feature), not the whole one."""
+    problem = three_data(1)
+    layout, found = mode_of(problem)
+    blocks, layouts, _ = _split(layout, (1,))  # vertex j loose
+    white = whitening(coordinates(layout, found), blocks, 1.0)
+    conditional = functools.partial(whitened_model, conditional=True)
+    loose = _ConditionalNUTS(whitened_model, conditional, max_tree_depth=3)
+    assert loose.model is whitened_model  # what Gibbs requires of its blocks
+    gibbs = Gibbs([(NUTS(whitened_model), ["z"]), (loose, ["z_loose"])])
+    (main_kernel, _), (loose_kernel, _) = gibbs.blocks
+    zs = [jnp.asarray(0.5 * rng.normal(size=len(i))) for i in blocks]
+    args = (layouts, white, 1.0)
+    given_main = {GIBBS_SITES_KWARG: {"z": zs[0]}}
+    value, _ = log_density(loose_kernel.model, args, given_main, {"z_loose": zs[1]})
+    expected = _blocked_log_density(layouts, white, zs, 1.0, conditional=True)
+    np.testing.assert_allclose(value, expected, rtol=1e-12)
+    whole = _blocked_log_density(layouts, white, zs, 1.0)
+    assert abs(value - whole) > 1.0
+    given_loose = {GIBBS_SITES_KWARG: {"z_loose": zs[1]}}
+    value, _ = log_density(main_kernel.model, args, given_loose, {"z": zs[0]})
+    np.testing.assert_allclose(value, whole, rtol=1e-12)  # the main block's: the whole
 
 
 def test_chains_are_spread_over_as_many_devices_as_share_them_evenly():
