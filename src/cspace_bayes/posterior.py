@@ -115,8 +115,9 @@ def _gradient_and_hessian(flat, layout: Layout, length_scale: float):
     forward-over-reverse pass (one compilation instead of two)."""
     if layout.batches is not None:
         gradient, hessian = likelihood_derivatives(layout, flat)
-        lengths = jnp.zeros(layout.size).at[layout.length_index].set(1.0 / length_scale**2)
-        return lengths * flat - gradient, jnp.diag(lengths) - hessian
+        prior_gradient = jax.grad(log_prior, argnums=1)(layout, flat, length_scale)
+        prior_hessian = jax.hessian(log_prior, argnums=1)(layout, flat, length_scale)
+        return -(prior_gradient + gradient), -(prior_hessian + hessian)
 
     def gradient_twice(x):
         g = jax.grad(_objective)(x, layout, length_scale)
