@@ -66,12 +66,12 @@ __all__ = [
     "Frame",
     "Samples",
     "Whitening",
+    "anchored_constraints",
     "chain_devices",
     "coordinates",
     "feature_names",
     "loose_features",
     "make_frame",
-    "moving_constraints",
     "profile_ratios",
     "run_nuts",
     "spread_chains",
@@ -173,7 +173,7 @@ def _anchor_offsets(layout: Layout, frame: Frame, vertex_cd, alpha):
     return jnp.stack(offsets) if offsets else jnp.zeros(0)
 
 
-def moving_constraints(layout: Layout, frame: Frame, features) -> list[int]:
+def anchored_constraints(layout: Layout, frame: Frame, features) -> list[int]:
     """The constraints whose parameters move with any of ``features`` (vertices first).
 
     A constraint's parameters are its vertex's and its edge's, and its edge's offset b
@@ -366,7 +366,7 @@ def _blocked_log_density(layouts, white: Whitening, zs, length_scale, conditiona
     """The log density at whitened coordinates ``zs``, one array per block.
 
     With two blocks, ``layouts`` holds the groups without and with a constraint that
-    moves with a loose feature (:func:`moving_constraints`; the same features: one
+    moves with a loose feature (:func:`anchored_constraints`; the same features: one
     flat vector serves both). ``conditional`` keeps only the terms that vary with the
     loose block's coordinates: the likelihood of the groups with such a constraint, the
     prior and the angle map's Jacobian. The likelihood of the other groups uses none of
@@ -435,7 +435,7 @@ class Samples(NamedTuple):
     (chain, draw) of the main block's NUTS and, when some features were sampled in a
     block of their own, the same with the prefix ``loose_`` for that block.
     ``loose_features`` names those features and ``loose_constraints`` the
-    constraints that move with them (:func:`moving_constraints`).
+    constraints that move with them (:func:`anchored_constraints`).
     """
 
     params: np.ndarray  # (chain, draw, m, 5)
@@ -532,11 +532,11 @@ def _split(layout: Layout, frame: Frame, loose: tuple[int, ...]):
 
     Returns ``(blocks, layouts, loose constraint indices)``: the main block and the
     loose one (y indices), the layout of the groups without a constraint that moves
-    with a loose feature (:func:`moving_constraints`) and that of the groups with one.
+    with a loose feature (:func:`anchored_constraints`) and that of the groups with one.
     """
     loose_slots = np.array([2 * f + j for f in loose for j in (0, 1)])
     main_slots = np.setdiff1d(np.arange(layout.size), loose_slots)
-    uses = moving_constraints(layout, frame, loose)
+    uses = anchored_constraints(layout, frame, loose)
     with_loose = tuple(g for g in layout.groups if set(g.constraints) & set(uses))
     without = tuple(g for g in layout.groups if not set(g.constraints) & set(uses))
     layouts = (layout.with_groups(without), layout.with_groups(with_loose))
