@@ -7,7 +7,7 @@ Three kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
   transition, E-BFMI below :data:`BFMI_MIN` in any chain; divergences and E-BFMI
   belong to the whole run, so they count against every constraint, except those
   of the block of loose features (:mod:`cspace_bayes.sampling`), which count
-  against the constraints that move with them;
+  against the constraints that use them;
 * **determination** (``map`` and ``nuts``): the sd of b, c or d above the task's
   ``tolerance.length``, the sd of the normal direction atan2(f, e) above
   ``tolerance.angle`` (its sd is √(sd(e)² + sd(f)²) to first order), or a posterior
@@ -81,7 +81,7 @@ def _block_figures(posterior, prefix: str, where: str) -> list[str]:
 def _run_figures(result: FitResult) -> dict[str, list[str]]:
     """Divergences and E-BFMI per constraint: properties of the whole run, except
     that the block of loose features (:mod:`cspace_bayes.sampling`) counts only
-    against the constraints that move with them."""
+    against the constraints that use them."""
     if result.method != "nuts":
         return {}
     posterior = result.posterior

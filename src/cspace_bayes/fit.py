@@ -411,7 +411,7 @@ def _datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: i
     chain, no sampler statistics), so that every fit with an uncertainty leaves
     draws for :mod:`cspace_bayes.denoise`. For ``nuts`` the posterior's attributes
     ``loose_features`` and ``loose_constraints`` name, comma-separated, the features
-    sampled in a block of their own and the constraints that move with them (empty when
+    sampled in a block of their own and the constraints that use them (empty when
     none; :mod:`cspace_bayes.sampling`), whose sampler statistics are the
     ``loose_*`` variables of ``sample_stats``.
     """

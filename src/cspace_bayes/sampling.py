@@ -31,9 +31,9 @@ so the pair leaves the posterior invariant), each kernel adapting its own step s
 and dense mass matrix, each block whitened by the Laplace covariance of its
 conditional. The rest then takes the steps that its near-Gaussian conditional allows.
 The loose block's kernel evaluates only the terms of the log density that its
-coordinates move (the likelihood of the states with a constraint that moves with a
-loose feature, the prior and the Jacobian): the states without one are most of the
-data, and their likelihood is a constant of its conditional.
+coordinates move (the likelihood of the states with a loose feature's constraint,
+the prior and the Jacobian): the states without one are most of the data, and their
+likelihood is a constant of its conditional.
 """
 
 from __future__ import annotations
@@ -365,13 +365,13 @@ SITES = ("z", "z_loose")
 def _blocked_log_density(layouts, white: Whitening, zs, length_scale, conditional=False):
     """The log density at whitened coordinates ``zs``, one array per block.
 
-    With two blocks, ``layouts`` holds the groups without and with a constraint that
-    moves with a loose feature (:func:`anchored_constraints`; the same features: one
-    flat vector serves both). ``conditional`` keeps only the terms that vary with the
-    loose block's coordinates: the likelihood of the groups with such a constraint, the
-    prior and the angle map's Jacobian. The likelihood of the other groups uses none of
-    the loose coordinates, so given the main block it is a constant; the loose block's
-    conditional is the same without it, and its kernel never computes it.
+    With two blocks, ``layouts`` holds the groups without and with a loose feature's
+    constraint (the same features: one flat vector serves both). ``conditional`` keeps
+    only the terms that vary with the loose block's coordinates: the likelihood of the
+    groups with a loose feature's constraint, the prior and the angle map's Jacobian.
+    The likelihood of the other groups uses none of the loose coordinates, so given the
+    main block it is a constant; the loose block's conditional is the same without it,
+    and its kernel never computes it.
     """
     y = _y(white, zs)
     if len(layouts) == 1:
@@ -393,10 +393,10 @@ def whitened_model(layouts: tuple, white: Whitening, length_scale: float, condit
 
     Sites ``z`` (and ``z_loose`` with two blocks) have an improper flat base measure;
     the whole log density enters as one ``numpyro.factor``. ``layouts`` holds the
-    layout (one block) or the layouts of the states without and with a constraint
-    that moves with a loose feature (two blocks); the data travel in them, model
-    arguments. With ``conditional`` (two blocks), the density lacks the likelihood of
-    the states without such a constraint: the loose block's conditional, up to a
+    layout (one block) or the layouts of the states without and with a loose
+    feature's constraint (two blocks); the data travel in them, model arguments.
+    With ``conditional`` (two blocks), the density lacks the likelihood of the states
+    without a loose feature's constraint: the loose block's conditional, up to a
     constant (:func:`_blocked_log_density`).
     """
     zs = [
@@ -435,7 +435,7 @@ class Samples(NamedTuple):
     (chain, draw) of the main block's NUTS and, when some features were sampled in a
     block of their own, the same with the prefix ``loose_`` for that block.
     ``loose_features`` names those features and ``loose_constraints`` the
-    constraints that move with them (:func:`anchored_constraints`).
+    constraints that use them.
     """
 
     params: np.ndarray  # (chain, draw, m, 5)
