@@ -79,14 +79,14 @@ def test_a_tube_is_loose_and_the_anchored_offset_takes_it_out():
     plain = coordinates(layout, found, anchored=False)
     assert plain.frame.anchor_of == (-1, -1)
     ratios = dict(zip(names, profile_ratios(layout, plain, 1.0), strict=True))
-    assert ratios["vertex b-8:b"] > 1000 and ratios["edge b-8:8"] > 1000
-    assert ratios["vertex b-10:b"] < 100 and ratios["edge b-10:10"] < 100
+    assert ratios["vertex b-8:b"] > 10 * LOOSE_RATIO and ratios["edge b-8:8"] > 10 * LOOSE_RATIO
+    assert ratios["vertex b-10:b"] < LOOSE_RATIO / 2 and ratios["edge b-10:10"] < LOOSE_RATIO / 2
     loose = loose_features(layout, plain, 1.0)
-    assert {"vertex b-8:b", "edge b-8:8"} <= {names[f] for f in loose}
+    assert [names[f] for f in loose] == ["vertex b-8:b", "edge b-8:8"]
     anchored = coordinates(layout, found)
     assert anchored.frame.anchor_of == (0, 1)
     ratios = profile_ratios(layout, anchored, 1.0)
-    assert np.all(ratios < LOOSE_RATIO / 3), ratios
+    assert np.all(ratios < 3.0), ratios
     assert loose_features(layout, anchored, 1.0) == ()
 
 

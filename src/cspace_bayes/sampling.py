@@ -14,12 +14,9 @@ data fix best, nearly apart from the vertex and the normal. NUTS samples
 to N(0, I) wherever the Laplace approximation holds.
 
 Where it does not hold, one NUTS over every parameter is slow and does not mix. A
-constraint that its data do not determine can have a posterior that is a thin curved
-tube, bounded only by the prior along its length. The anchored offset straightens the
-tubes that come from b moving with the vertex and the normal (a wall touched at one
-configuration becomes near Gaussian), not all: on the simulated spindle g-5's
-features and vertex c's and edge 15's (c-13, c-15) keep one. There the Laplace
-approximation is off by orders of magnitude a tenth of an sd from
+constraint that its data do not determine (on the simulated spindle: g-5, c-13, c-15)
+has a posterior that is a thin curved tube, bounded only by the prior along its
+length; the Laplace approximation is off by orders of magnitude a tenth of an sd from
 the mode, NUTS adapts a step size small enough for the tube, and every parameter's
 trajectories run to the tree-depth cap. Such **loose** features
 (:func:`loose_features`: the log density one Laplace sd along one of the feature's
@@ -81,12 +78,9 @@ __all__ = [
 
 #: A feature is loose when the log density one Laplace sd from the mode along one of
 #: its principal directions falls by more than this many times the Gaussian's ½. On the
-#: simulated spindle, in the anchored coordinates (:class:`Frame`), g-5's features give
-#: 198 to 7.9e4, vertex c's and edge 15's 77 to 1.4e3 (seeds 0, 2, 6), every other
-#: feature 1 to 1.3; on the small test tasks every feature 1 to 2.1. At 100 vertex c
-#: and edge 15 (77 and 93 on seed 6) stayed in the main block there, whose trees then
-#: followed their tube: 386 s for the fit against 87 s for NUTS at 10.
-LOOSE_RATIO = 10.0
+#: simulated spindle (seeds 0–3, 23, 84) the features of g-5, c-13 and c-15 give
+#: 1.6e3 to 1.5e9 and every other feature 1 to 5.8.
+LOOSE_RATIO = 100.0
 #: Tree depth of the loose block's NUTS (trajectories of at most 31 steps). Its chains
 #: do not mix at any depth tried (the constraints are flagged by R-hat and by their
 #: sds): on the simulated spindle, seed 0, depth 7 doubled the loose parameters'
