@@ -130,8 +130,10 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     here, so this checks the wiring: sites, priors and the angle map's Jacobian in each
     block; what couples blocks through the data is the test above), with the chains on
     one device each (``parallel``, the conftest's two devices) or in lockstep on one."""
-    # numpyro hides its own bar (the one-block run's in lockstep) when CI is set.
+    # numpyro hides its own bar (the one-block run's in lockstep) when CI is set or under
+    # pytest-xdist's workers.
     monkeypatch.delenv("CI", raising=False)
+    monkeypatch.delenv("PYTEST_XDIST_WORKER", raising=False)
     problem = small_data(2)
     layout, found = mode_of(problem)
     empty = layout.with_groups(())
