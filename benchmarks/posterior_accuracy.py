@@ -68,7 +68,10 @@ def main():
     layout = make_layout(problem, args.mode)
     bound = kcr_bound(layout, initial_flat(layout, truth, 1.0), 1.0)
     if args.from_csv:
-        print_table(pd.read_csv(args.from_csv), bound, args)
+        saved = pd.read_csv(args.from_csv)
+        if saved["r_hat"].notna().any():  # only NUTS fits have R-hat
+            args.method = "nuts"
+        print_table(saved, bound, args)
         return
     rows = []
     seeds = [int(x) for x in args.only.split(",")] if args.only else range(args.seeds)
