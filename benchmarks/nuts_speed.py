@@ -78,7 +78,7 @@ def main():
     white = whitening(coordinates(layout, mode), (np.arange(layout.size),), scale)
 
     def potential(z, layout, white):
-        return -_log_density_y(layout, white.y0 + white.chols[0] @ z, white.alpha0, scale)
+        return -_log_density_y(layout, white.y0 + white.chols[0] @ z, white.frame, scale)
 
     one = jax.jit(jax.value_and_grad(potential))
     four = jax.jit(jax.vmap(jax.value_and_grad(potential), in_axes=(0, None, None)))

@@ -16,17 +16,19 @@ from numpyro.infer.util import log_density
 
 from cspace_bayes.diagnostics import _run_figures
 from cspace_bayes.fit import search_mode, starting_estimates
-from cspace_bayes.likelihood import make_layout
+from cspace_bayes.likelihood import constraint_params, make_layout
 from cspace_bayes.posterior import initial_flat, log_posterior
 from cspace_bayes.sampling import (
     LOOSE_RATIO,
     Coordinates,
     _blocked_log_density,
     _ConditionalNUTS,
+    _flat_from_y,
     _inverse_root,
     _log_density_y,
     _split,
     _y,
+    anchored_constraints,
     chain_devices,
     coordinates,
     feature_names,
@@ -54,8 +56,8 @@ def test_the_sampler_coordinates_hessian_is_the_one_jax_computes_in_them():
     problem = three_data(1)
     layout, found = mode_of(problem)
     coords = coordinates(layout, found)
-    alpha0 = jnp.asarray(coords.alpha0)
-    direct = jax.hessian(lambda y: -_log_density_y(layout, y, alpha0, 1.0))(jnp.asarray(coords.y0))
+    frame = coords.frame
+    direct = jax.hessian(lambda y: -_log_density_y(layout, y, frame, 1.0))(jnp.asarray(coords.y0))
     direct = np.asarray(direct)
     scale = np.abs(direct).max()
     np.testing.assert_allclose(coords.hessian, direct, rtol=1e-9, atol=1e-12 * scale)
@@ -64,19 +66,80 @@ def test_the_sampler_coordinates_hessian_is_the_one_jax_computes_in_them():
     np.testing.assert_array_equal(coords.y0[: 2 * nv], found.flat[: 2 * nv])
 
 
-def test_a_constraint_seen_at_one_configuration_is_loose_and_a_swept_one_is_not():
+def test_a_tube_is_loose_and_the_anchored_offset_takes_it_out():
+    """The wall (b-8) is touched at one configuration. With its offset b as the
+    coordinate, its posterior is a thin tube bounded by the prior that turns as the
+    normal turns (b moves with the vertex and the normal): measured ratios 4.4e3 and
+    5.3e3, loose. The floor (b-10), swept over 55° of θ, is curved too (its normal and
+    lever arm trade off over y's 0.1 m): 36 and 39. At the anchor (the offset at the mean
+    configuration of each edge's samples) both are near Gaussian: measured 1.01–2.09."""
     problem = degenerate_data()
     layout, found = mode_of(problem, "independent")
-    coords = coordinates(layout, found)
-    ratios = dict(zip(feature_names(layout), profile_ratios(layout, coords, 1.0), strict=True))
-    # The wall (b-8) is touched at one configuration: its posterior is bounded by the
-    # prior along a curved valley; measured 4.4e3 and 5.3e3. The floor (b-10), swept
-    # over 55° of θ, is curved too (its normal and lever arm trade off over y's 0.1 m):
-    # 36 and 39. A Gaussian gives 1.
+    names = feature_names(layout)
+    plain = coordinates(layout, found, anchored=False)
+    assert plain.frame.anchor_of == (-1, -1)
+    ratios = dict(zip(names, profile_ratios(layout, plain, 1.0), strict=True))
     assert ratios["vertex b-8:b"] > 10 * LOOSE_RATIO and ratios["edge b-8:8"] > 10 * LOOSE_RATIO
     assert ratios["vertex b-10:b"] < LOOSE_RATIO / 2 and ratios["edge b-10:10"] < LOOSE_RATIO / 2
-    loose = loose_features(layout, coords, 1.0)
-    assert [feature_names(layout)[f] for f in loose] == ["vertex b-8:b", "edge b-8:8"]
+    loose = loose_features(layout, plain, 1.0)
+    assert [names[f] for f in loose] == ["vertex b-8:b", "edge b-8:8"]
+    anchored = coordinates(layout, found)
+    assert anchored.frame.anchor_of == (0, 1)
+    ratios = profile_ratios(layout, anchored, 1.0)
+    assert np.all(ratios < 3.0), ratios
+    assert loose_features(layout, anchored, 1.0) == ()
+
+
+def test_an_edges_coordinate_is_its_anchors_offset_and_the_map_keeps_volume(rng):
+    """s = −φ_k(q̄_k) for each edge's anchor k (the constraint on it with the most
+    samples, q̄_k their mean), the same flat vector as the plain map gives with b in
+    place of s, and a Jacobian determinant of 1 (no density term is missing)."""
+    problem = three_data(1)
+    layout, found = mode_of(problem)
+    nv = len(layout.vertices)
+    coords = coordinates(layout, found)
+    frame = coords.frame
+    samples = layout.constraint_samples
+    for e, k in enumerate(frame.anchor_of):
+        users = [j for j in range(len(layout.constraints)) if layout.edge_of[j] == e]
+        assert samples[k] == max(samples[j] for j in users)
+        q = np.concatenate([g.q for g in layout.groups if k in g.constraints])
+        np.testing.assert_allclose(frame.anchor_q[e], q.mean(axis=0), rtol=1e-12)
+    y = jnp.asarray(coords.y0 + 0.05 * rng.normal(size=layout.size))
+    flat = _flat_from_y(layout, y, frame)
+    params = constraint_params(layout, flat)
+    for e, k in enumerate(frame.anchor_of):
+        phi = layout.models[k].phi(frame.anchor_q[e], params[k])
+        np.testing.assert_allclose(phi, -y[2 * nv + 2 * e], rtol=1e-12, atol=1e-15)
+    plain = coordinates(layout, found, anchored=False).frame
+    y_plain = y.at[2 * nv :: 2].set(flat[2 * nv :: 2])
+    np.testing.assert_allclose(_flat_from_y(layout, y_plain, plain), flat, rtol=1e-13)
+    angles = np.arange(2 * nv + 1, layout.size, 2)
+    jac = jax.jacfwd(lambda y: _flat_from_y(layout, y, frame).at[angles].set(y[angles]))(y)
+    np.testing.assert_allclose(np.linalg.det(np.asarray(jac)), 1.0, rtol=1e-12)
+
+
+def test_a_constraint_moves_with_the_vertex_that_anchors_its_edge():
+    """Edge 10 is anchored at b-10 (150 samples against j-10's 42), so j-10's offset
+    moves with vertex b: a block holding vertex b moves j-10 too, and the split must
+    count j-10's states among those of the loose block."""
+    problem = three_data(1)
+    layout, found = mode_of(problem)
+    coords = coordinates(layout, found)
+    names = list(layout.constraints)
+    assert [names[k] for k in coords.frame.anchor_of] == ["b-10", "b-8"]
+    vertex_b = feature_names(layout).index("vertex b")
+    moved = anchored_constraints(layout, coords.frame, (vertex_b,))
+    assert sorted(names[k] for k in moved) == ["b-10", "b-8", "j-10"]
+    plain = coordinates(layout, found, anchored=False)
+    held = anchored_constraints(layout, plain.frame, (vertex_b,))
+    assert sorted(names[k] for k in held) == ["b-10", "b-8"]
+    y = jnp.asarray(coords.y0)
+    params = constraint_params(layout, _flat_from_y(layout, y, coords.frame))
+    shifted = y.at[2 * vertex_b].add(0.01)
+    after = constraint_params(layout, _flat_from_y(layout, shifted, coords.frame))
+    j10 = names.index("j-10")
+    assert abs(float(after[j10, 0] - params[j10, 0])) > 1e-4  # its b moved
 
 
 def test_where_the_laplace_approximation_holds_the_ratios_are_near_one():
@@ -95,16 +158,16 @@ def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
     problem = three_data(1)
     layout, found = mode_of(problem)
     coords = coordinates(layout, found)
-    blocks, layouts, uses = _split(layout, (1,))
+    blocks, layouts, uses = _split(layout, coords.frame, (1,))
     assert [layout.constraints[k] for k in uses] == ["j-10"]
     assert [g.label for g in layouts[1].groups] == ["66"]  # the groups of j-10's states
     white = whitening(coords, blocks, 1.0)
     zs = [jnp.asarray(0.5 * rng.normal(size=len(i))) for i in blocks]
     y = _y(white, zs)
-    whole = _log_density_y(layout, y, white.alpha0, 1.0)
+    whole = _log_density_y(layout, y, white.frame, 1.0)
     split = _blocked_log_density(layouts, white, zs, 1.0)
     np.testing.assert_allclose(split, whole, rtol=1e-12)
-    grad_y = jax.grad(_log_density_y, argnums=1)(layout, y, white.alpha0, 1.0)
+    grad_y = jax.grad(_log_density_y, argnums=1)(layout, y, white.frame, 1.0)
     grads = jax.grad(_blocked_log_density, argnums=2)(layouts, white, zs, 1.0)
     for index, chol, grad in zip(white.blocks, white.chols, grads, strict=True):
         np.testing.assert_allclose(grad, chol.T @ grad_y[index], rtol=1e-9, atol=1e-9)
@@ -175,8 +238,9 @@ def test_the_loose_block_runs_on_its_conditional_in_numpyros_gibbs(rng):
     likelihood of the states that use no loose feature), not the whole one."""
     problem = three_data(1)
     layout, found = mode_of(problem)
-    blocks, layouts, _ = _split(layout, (1,))  # vertex j loose
-    white = whitening(coordinates(layout, found), blocks, 1.0)
+    coords = coordinates(layout, found)
+    blocks, layouts, _ = _split(layout, coords.frame, (1,))  # vertex j loose
+    white = whitening(coords, blocks, 1.0)
     conditional = functools.partial(whitened_model, conditional=True)
     loose = _ConditionalNUTS(whitened_model, conditional, max_tree_depth=3)
     assert loose.model is whitened_model  # what Gibbs requires of its blocks
@@ -266,7 +330,7 @@ def test_the_whitening_survives_a_saddle_and_a_huge_spread_of_curvatures(rng):
         assert np.isfinite(root).all()
         cov = root @ root.T
         assert np.linalg.eigvalsh(cov).min() > 0
-        coords = Coordinates(y0=np.zeros(4), alpha0=np.zeros(1), hessian=hessian)
+        coords = Coordinates(y0=np.zeros(4), frame=None, hessian=hessian)
         white = whitening(coords, (np.arange(4),), 1.0)
         np.testing.assert_array_equal(np.asarray(white.chols[0]), root)
     # Where rounding resolves them (at 5e17 it does not resolve 8 beside 5e17; 1e12 · eps

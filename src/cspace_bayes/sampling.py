@@ -1,10 +1,14 @@
 r"""NUTS (numpyro) from the posterior mode, in whitened coordinates, in one block or two.
 
-The sampler's coordinates are :math:`y = (c, d \text{ per vertex}; b, w \text{ per edge})`
+The sampler's coordinates are :math:`y = (c, d \text{ per vertex}; s, w \text{ per edge})`
 with the normal angle :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w`: each line has
 exactly one normal within a quarter-turn of the mode's :math:`\alpha_0`, so the sign
 symmetry :math:`(b, e, f) \to (-b, -e, -f)` cannot split the chains, and the uniform prior
-on lines becomes the density :math:`\propto 1 - \tanh^2 w`. NUTS samples
+on lines becomes the density :math:`\propto 1 - \tanh^2 w`. The edge's offset is taken
+at an anchor (:class:`Frame`): :math:`b = s + g_k(\bar q_k)`, where
+:math:`\varphi_k = g_k - b` is the edge's constraint with the most samples and
+:math:`\bar q_k` their mean configuration, so :math:`s = -\varphi_k(\bar q_k)`, what the
+data fix best, nearly apart from the vertex and the normal. NUTS samples
 :math:`z` with :math:`y = y_0 + L z`, :math:`L L^\top` the inverse Hessian of
 :math:`-\log p(y)` at the mode (the Laplace covariance), so that the posterior is close
 to N(0, I) wherever the Laplace approximation holds.
@@ -31,6 +35,7 @@ likelihood is a constant of its conditional.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import threading
@@ -55,12 +60,15 @@ __all__ = [
     "LOOSE_TREE_DEPTH",
     "TARGET_ACCEPT",
     "Coordinates",
+    "Frame",
     "Samples",
     "Whitening",
+    "anchored_constraints",
     "chain_devices",
     "coordinates",
     "feature_names",
     "loose_features",
+    "make_frame",
     "profile_ratios",
     "run_nuts",
     "spread_chains",
@@ -94,19 +102,105 @@ TARGET_ACCEPT = 0.98
 CHAIN_METHODS = ("parallel", "vectorized")
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    r"""What maps the sampler's coordinates y to the flat vector, beside y itself.
+
+    An edge's coordinates are :math:`(s, w)`: the normal angle
+    :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w` and the offset at its anchor,
+
+    .. math::
+
+        b = s + g_k(\bar q_k;\ c, d, \alpha), \qquad \varphi_k = g_k - b,
+
+    where k (``anchor_of``) is the constraint on the edge with the most samples and
+    :math:`\bar q_k` (``anchor_q``) their mean configuration: :math:`s = -\varphi_k(\bar
+    q_k)`. Every model of SPEC §2 has this form, and for any model ``phi`` the map is
+    :math:`b = s + \varphi_k(\bar q_k; 0, c, d, e, f)`. Why: on narrow data the data fix
+    :math:`\varphi_k` near :math:`\bar q_k` to the noise over √n, but not the vertex
+    along its lever arm nor the normal exactly; with b itself as the coordinate, moving
+    either moves b with it (:math:`b \approx (e, f) \cdot (A + R(\theta)(c, d))` at
+    :math:`\bar q_k`), a thin tube that turns as the normal turns. At the anchor the
+    offset is nearly apart from them. The map is triangular with unit diagonal (b is s
+    plus a function of the other coordinates), so its Jacobian determinant is 1. An
+    edge whose constraints have no samples keeps :math:`s = b` (``anchor_of`` -1).
+    """
+
+    alpha0: jax.Array  # (edges,)
+    anchor_q: jax.Array  # (edges, 4)
+    anchor_of: tuple[int, ...] = dataclasses.field(metadata={"static": True})
+
+
+def make_frame(layout: Layout, alpha0, anchored: bool = True) -> Frame:
+    """The frame of ``layout`` with the mode's normal angles ``alpha0``.
+
+    Each edge is anchored at the mean configuration of the samples of its constraint
+    with the most samples (the first of them on a tie); with ``anchored`` false none is
+    (the offset b itself is the coordinate, for comparison).
+    """
+    samples = layout.constraint_samples
+    anchor_of, anchor_q = [], np.zeros((len(layout.edges), 4))
+    for e in range(len(layout.edges)):
+        users = [k for k in range(len(layout.constraints)) if layout.edge_of[k] == e]
+        k = max(users, key=lambda k: samples[k])
+        if samples[k] == 0 or not anchored:
+            anchor_of.append(-1)
+            continue
+        anchor_of.append(k)
+        anchor_q[e] = np.concatenate(
+            [np.asarray(g.q) for g in layout.groups if k in g.constraints]
+        ).mean(axis=0)
+    return Frame(jnp.asarray(alpha0), jnp.asarray(anchor_q), tuple(anchor_of))
+
+
+def _anchor_offsets(layout: Layout, frame: Frame, vertex_cd, alpha):
+    r""":math:`g_k(\bar q_k)` of each edge's anchor (0 where it has none), (edges,)."""
+    offsets = []
+    for e, k in enumerate(frame.anchor_of):
+        if k < 0:
+            offsets.append(jnp.zeros(()))
+            continue
+        c, d = vertex_cd[layout.vertex_of[k]]
+        params = jnp.stack([0.0, c, d, jnp.cos(alpha[e]), jnp.sin(alpha[e])])
+        offsets.append(layout.models[k].phi(frame.anchor_q[e], params))
+    return jnp.stack(offsets) if offsets else jnp.zeros(0)
+
+
+def anchored_constraints(layout: Layout, frame: Frame, features) -> list[int]:
+    """The constraints whose parameters move with any of ``features`` (vertices first).
+
+    A constraint's parameters are its vertex's and its edge's, and its edge's offset b
+    moves with the vertex of the edge's anchor as well.
+    """
+    held = set(features)
+    nv = len(layout.vertices)
+    uses = []
+    for k in range(len(layout.constraints)):
+        e = layout.edge_of[k]
+        mine = {layout.vertex_of[k], nv + e}
+        if frame.anchor_of[e] >= 0:
+            mine.add(layout.vertex_of[frame.anchor_of[e]])
+        if mine & held:
+            uses.append(k)
+    return uses
+
+
 class Coordinates(NamedTuple):
-    """The mode in the sampler's coordinates: ``y0``, ``alpha0`` and the Hessian of −log p(y)."""
+    """The mode in the sampler's coordinates: ``y0``, the ``frame`` and the Hessian of −log p(y)."""
 
     y0: np.ndarray
-    alpha0: np.ndarray
+    frame: Frame
     hessian: np.ndarray
 
 
-def _flat_from_y(layout: Layout, y, alpha0):
+def _flat_from_y(layout: Layout, y, frame: Frame):
     nv = len(layout.vertices)
     edge = y[2 * nv :].reshape(-1, 2)
-    alpha = alpha0 + 0.5 * math.pi * jnp.tanh(edge[:, 1])
-    return layout.join(y[: 2 * nv].reshape(nv, 2), edge[:, 0], alpha)
+    alpha = frame.alpha0 + 0.5 * math.pi * jnp.tanh(edge[:, 1])
+    vertex_cd = y[: 2 * nv].reshape(nv, 2)
+    b = edge[:, 0] + _anchor_offsets(layout, frame, vertex_cd, alpha)
+    return layout.join(vertex_cd, b, alpha)
 
 
 def _log_jacobian(layout: Layout, y):
@@ -115,8 +209,8 @@ def _log_jacobian(layout: Layout, y):
     return jnp.sum(jnp.log1p(-(jnp.tanh(w) ** 2)))
 
 
-def _log_density_y(layout: Layout, y, alpha0, length_scale):
-    flat = _flat_from_y(layout, y, alpha0)
+def _log_density_y(layout: Layout, y, frame: Frame, length_scale):
+    flat = _flat_from_y(layout, y, frame)
     return log_posterior(layout, flat, length_scale) + _log_jacobian(layout, y)
 
 
@@ -125,30 +219,40 @@ _log_density_y_jit = jax.jit(_log_density_y, static_argnums=3)
 _log_density_rows = jax.jit(jax.vmap(_log_density_y, (None, 0, None, None)), static_argnums=3)
 
 
-def coordinates(layout: Layout, mode: Mode) -> Coordinates:
+def coordinates(layout: Layout, mode: Mode, anchored: bool = True) -> Coordinates:
     r"""The mode in the sampler's coordinates (``w = 0`` there) and the Hessian there.
+
+    ``anchored``: whether the edges' offsets are taken at their anchors (:class:`Frame`,
+    :func:`make_frame`).
 
     The Hessian of :math:`-\log p(y)` follows from the mode's own (of the flat vector,
     ``mode.hessian``, which must be that of ``layout``'s posterior) by the chain rule,
-    with no second compiled Hessian: at :math:`w = 0`, :math:`d\alpha/dw = \pi/2`
-    and :math:`d^2\alpha/dw^2 = 0`, and :math:`-\log(1 - \tanh^2 w)` (the angle
-    map's Jacobian) has second derivative 2, so
-
-    .. math::
-
-        H_y = D H_{\text{flat}} D + 2 \operatorname{diag}(1_w), \qquad
-        D = \operatorname{diag}(1 \text{ per length}, \tfrac{\pi}{2} \text{ per } w).
+    with no second compiled Hessian. In :math:`\tilde y = (c, d; b, w)`, at
+    :math:`w = 0`, :math:`d\alpha/dw = \pi/2` and :math:`d^2\alpha/dw^2 = 0`, and
+    :math:`-\log(1 - \tanh^2 w)` (the angle map's Jacobian) has second derivative 2,
+    so :math:`H_{\tilde y} = D H_{\text{flat}} D + 2 \operatorname{diag}(1_w)` with
+    :math:`D = \operatorname{diag}(1 \text{ per length}, \tfrac{\pi}{2} \text{ per } w)`;
+    then the anchored offsets (:class:`Frame`), with :math:`J = \partial\tilde y/\partial
+    y` (from JAX, small), give :math:`H_y = J^\top H_{\tilde y} J`, exact where the
+    gradient vanishes (the term of the map's second derivatives is the gradient's).
     """
     nv = len(layout.vertices)
-    _, _, alpha0 = layout.split(jnp.asarray(mode.flat))
-    y0 = np.asarray(mode.flat, dtype=np.float64).copy()
+    vertex_cd, _, alpha0 = layout.split(jnp.asarray(mode.flat))
+    frame = make_frame(layout, alpha0, anchored)
     angles = np.arange(2 * nv + 1, layout.size, 2)
-    y0[angles] = 0.0
     scale = np.ones(layout.size)
     scale[angles] = 0.5 * math.pi
     hessian = scale[:, None] * np.asarray(mode.hessian, dtype=np.float64) * scale[None, :]
     hessian[angles, angles] += 2.0
-    return Coordinates(y0=y0, alpha0=np.asarray(alpha0), hessian=hessian)
+    y0 = np.asarray(mode.flat, dtype=np.float64).copy()
+    y0[angles] = 0.0
+    y0[2 * nv :: 2] -= np.asarray(_anchor_offsets(layout, frame, vertex_cd, alpha0))
+
+    def unanchored(y):  # y -> (c, d; b, w)
+        return _flat_from_y(layout, y, frame).at[angles].set(y[angles])
+
+    jac = np.asarray(jax.jacfwd(unanchored)(jnp.asarray(y0)))
+    return Coordinates(y0=y0, frame=frame, hessian=jac.T @ hessian @ jac)
 
 
 def feature_names(layout: Layout) -> list[str]:
@@ -197,10 +301,10 @@ def profile_ratios(layout: Layout, coords: Coordinates, length_scale: float) -> 
             for sign in (-1.0, 1.0):
                 delta = sign * math.sqrt(values[j]) * vectors[:, j]
                 points.append(coords.y0 + cov[:, slots] @ np.linalg.solve(block, delta))
-    alpha0 = jnp.asarray(coords.alpha0)
-    top = float(_log_density_y_jit(layout, jnp.asarray(coords.y0), alpha0, length_scale))
+    frame = coords.frame
+    top = float(_log_density_y_jit(layout, jnp.asarray(coords.y0), frame, length_scale))
     points = jnp.asarray(np.array(points))
-    values = np.asarray(_log_density_rows(layout, points, alpha0, length_scale))
+    values = np.asarray(_log_density_rows(layout, points, frame, length_scale))
     fall = np.where(np.isfinite(values), top - values, np.inf)
     return (fall / 0.5).reshape(-1, 4).max(axis=1)
 
@@ -224,7 +328,7 @@ class Whitening(NamedTuple):
     """
 
     y0: jax.Array
-    alpha0: jax.Array
+    frame: Frame
     blocks: tuple  # index arrays into y
     chols: tuple
 
@@ -236,7 +340,7 @@ def whitening(coords: Coordinates, blocks, length_scale: float) -> Whitening:
         chols.append(jnp.asarray(_inverse_root(coords.hessian[np.ix_(index, index)], length_scale)))
     return Whitening(
         y0=jnp.asarray(coords.y0),
-        alpha0=jnp.asarray(coords.alpha0),
+        frame=coords.frame,
         blocks=tuple(jnp.asarray(i) for i in blocks),
         chols=tuple(chols),
     )
@@ -265,9 +369,9 @@ def _blocked_log_density(layouts, white: Whitening, zs, length_scale, conditiona
     """
     y = _y(white, zs)
     if len(layouts) == 1:
-        return _log_density_y(layouts[0], y, white.alpha0, length_scale)
+        return _log_density_y(layouts[0], y, white.frame, length_scale)
     main, loose = layouts
-    flat = _flat_from_y(main, y, white.alpha0)
+    flat = _flat_from_y(main, y, white.frame)
     value = log_likelihood(loose, flat) + log_prior(main, flat, length_scale)
     value = value + _log_jacobian(main, y)
     if not conditional:
@@ -339,7 +443,7 @@ def _draw_params(zs, white: Whitening, layout: Layout):
     """Every constraint's (b, c, d, e, f) (chain, draw, m, 5) from whitened draws."""
 
     def one(*z):
-        return constraint_params(layout, _flat_from_y(layout, _y(white, z), white.alpha0))
+        return constraint_params(layout, _flat_from_y(layout, _y(white, z), white.frame))
 
     return jax.vmap(jax.vmap(one))(*zs)
 
@@ -417,22 +521,16 @@ def spread_chains(devices: int):
     return transform
 
 
-def _split(layout: Layout, loose: tuple[int, ...]):
+def _split(layout: Layout, frame: Frame, loose: tuple[int, ...]):
     """Coordinate blocks and layouts for the loose features ``loose``.
 
     Returns ``(blocks, layouts, loose constraint indices)``: the main block and the
-    loose one (y indices), the layout of the groups without a loose feature's
-    constraint and that of the groups with one.
+    loose one (y indices), the layout of the groups without a constraint that moves
+    with a loose feature (:func:`anchored_constraints`) and that of the groups with one.
     """
-    nv = len(layout.vertices)
     loose_slots = np.array([2 * f + j for f in loose for j in (0, 1)])
     main_slots = np.setdiff1d(np.arange(layout.size), loose_slots)
-    held = set(loose)
-    uses = [
-        k
-        for k in range(len(layout.constraints))
-        if layout.vertex_of[k] in held or nv + layout.edge_of[k] in held
-    ]
+    uses = anchored_constraints(layout, frame, loose)
     with_loose = tuple(g for g in layout.groups if set(g.constraints) & set(uses))
     without = tuple(g for g in layout.groups if not set(g.constraints) & set(uses))
     layouts = (layout.with_groups(without), layout.with_groups(with_loose))
@@ -480,7 +578,7 @@ def run_nuts(
     loose = tuple(loose)
     every = len(layout.vertices) + len(layout.edges)
     if loose and len(loose) < every:
-        blocks, layouts, uses = _split(layout, loose)
+        blocks, layouts, uses = _split(layout, coords.frame, loose)
     else:
         loose, uses = (), []
         blocks, layouts = (np.arange(layout.size),), (layout,)
