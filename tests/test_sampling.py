@@ -28,11 +28,11 @@ from cspace_bayes.sampling import (
     _log_density_y,
     _split,
     _y,
-    anchored_constraints,
     chain_devices,
     coordinates,
     feature_names,
     loose_features,
+    moving_constraints,
     profile_ratios,
     run_nuts,
     spread_chains,
@@ -129,10 +129,10 @@ def test_a_constraint_moves_with_the_vertex_that_anchors_its_edge():
     names = list(layout.constraints)
     assert [names[k] for k in coords.frame.anchor_of] == ["b-10", "b-8"]
     vertex_b = feature_names(layout).index("vertex b")
-    moved = anchored_constraints(layout, coords.frame, (vertex_b,))
+    moved = moving_constraints(layout, coords.frame, (vertex_b,))
     assert sorted(names[k] for k in moved) == ["b-10", "b-8", "j-10"]
     plain = coordinates(layout, found, anchored=False)
-    held = anchored_constraints(layout, plain.frame, (vertex_b,))
+    held = moving_constraints(layout, plain.frame, (vertex_b,))
     assert sorted(names[k] for k in held) == ["b-10", "b-8"]
     y = jnp.asarray(coords.y0)
     params = constraint_params(layout, _flat_from_y(layout, y, coords.frame))

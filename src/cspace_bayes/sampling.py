@@ -14,9 +14,12 @@ data fix best, nearly apart from the vertex and the normal. NUTS samples
 to N(0, I) wherever the Laplace approximation holds.
 
 Where it does not hold, one NUTS over every parameter is slow and does not mix. A
-constraint that its data do not determine (on the simulated spindle: g-5, c-13, c-15)
-has a posterior that is a thin curved tube, bounded only by the prior along its
-length; the Laplace approximation is off by orders of magnitude a tenth of an sd from
+constraint that its data do not determine can have a posterior that is a thin curved
+tube, bounded only by the prior along its length. The anchored offset straightens the
+tubes that come from b moving with the vertex and the normal (a wall touched at one
+configuration becomes near Gaussian), not all: on the simulated spindle g-5's
+features and vertex c's and edge 15's (c-13, c-15) keep one. There the Laplace
+approximation is off by orders of magnitude a tenth of an sd from
 the mode, NUTS adapts a step size small enough for the tube, and every parameter's
 trajectories run to the tree-depth cap. Such **loose** features
 (:func:`loose_features`: the log density one Laplace sd along one of the feature's
@@ -28,9 +31,9 @@ so the pair leaves the posterior invariant), each kernel adapting its own step s
 and dense mass matrix, each block whitened by the Laplace covariance of its
 conditional. The rest then takes the steps that its near-Gaussian conditional allows.
 The loose block's kernel evaluates only the terms of the log density that its
-coordinates move (the likelihood of the states with a loose feature's constraint,
-the prior and the Jacobian): the states without one are most of the data, and their
-likelihood is a constant of its conditional.
+coordinates move (the likelihood of the states with a constraint that moves with a
+loose feature, the prior and the Jacobian): the states without one are most of the
+data, and their likelihood is a constant of its conditional.
 """
 
 from __future__ import annotations
@@ -63,12 +66,12 @@ __all__ = [
     "Frame",
     "Samples",
     "Whitening",
-    "anchored_constraints",
     "chain_devices",
     "coordinates",
     "feature_names",
     "loose_features",
     "make_frame",
+    "moving_constraints",
     "profile_ratios",
     "run_nuts",
     "spread_chains",
@@ -78,9 +81,12 @@ __all__ = [
 
 #: A feature is loose when the log density one Laplace sd from the mode along one of
 #: its principal directions falls by more than this many times the Gaussian's ½. On the
-#: simulated spindle (seeds 0–3, 23, 84) the features of g-5, c-13 and c-15 give
-#: 1.6e3 to 1.5e9 and every other feature 1 to 5.8.
-LOOSE_RATIO = 100.0
+#: simulated spindle, in the anchored coordinates (:class:`Frame`), g-5's features give
+#: 198 to 7.9e4, vertex c's and edge 15's 77 to 1.4e3 (seeds 0, 2, 6), every other
+#: feature 1 to 1.3; on the small test tasks every feature 1 to 2.1. At 100 vertex c
+#: and edge 15 (77 and 93 on seed 6) stayed in the main block there, whose trees then
+#: followed their tube: 386 s for the fit against 87 s for NUTS at 10.
+LOOSE_RATIO = 10.0
 #: Tree depth of the loose block's NUTS (trajectories of at most 31 steps). Its chains
 #: do not mix at any depth tried (the constraints are flagged by R-hat and by their
 #: sds): on the simulated spindle, seed 0, depth 7 doubled the loose parameters'
@@ -167,7 +173,7 @@ def _anchor_offsets(layout: Layout, frame: Frame, vertex_cd, alpha):
     return jnp.stack(offsets) if offsets else jnp.zeros(0)
 
 
-def anchored_constraints(layout: Layout, frame: Frame, features) -> list[int]:
+def moving_constraints(layout: Layout, frame: Frame, features) -> list[int]:
     """The constraints whose parameters move with any of ``features`` (vertices first).
 
     A constraint's parameters are its vertex's and its edge's, and its edge's offset b
@@ -359,13 +365,13 @@ SITES = ("z", "z_loose")
 def _blocked_log_density(layouts, white: Whitening, zs, length_scale, conditional=False):
     """The log density at whitened coordinates ``zs``, one array per block.
 
-    With two blocks, ``layouts`` holds the groups without and with a loose feature's
-    constraint (the same features: one flat vector serves both). ``conditional`` keeps
-    only the terms that vary with the loose block's coordinates: the likelihood of the
-    groups with a loose feature's constraint, the prior and the angle map's Jacobian.
-    The likelihood of the other groups uses none of the loose coordinates, so given the
-    main block it is a constant; the loose block's conditional is the same without it,
-    and its kernel never computes it.
+    With two blocks, ``layouts`` holds the groups without and with a constraint that
+    moves with a loose feature (:func:`moving_constraints`; the same features: one
+    flat vector serves both). ``conditional`` keeps only the terms that vary with the
+    loose block's coordinates: the likelihood of the groups with such a constraint, the
+    prior and the angle map's Jacobian. The likelihood of the other groups uses none of
+    the loose coordinates, so given the main block it is a constant; the loose block's
+    conditional is the same without it, and its kernel never computes it.
     """
     y = _y(white, zs)
     if len(layouts) == 1:
@@ -387,10 +393,10 @@ def whitened_model(layouts: tuple, white: Whitening, length_scale: float, condit
 
     Sites ``z`` (and ``z_loose`` with two blocks) have an improper flat base measure;
     the whole log density enters as one ``numpyro.factor``. ``layouts`` holds the
-    layout (one block) or the layouts of the states without and with a loose
-    feature's constraint (two blocks); the data travel in them, model arguments.
-    With ``conditional`` (two blocks), the density lacks the likelihood of the states
-    without a loose feature's constraint: the loose block's conditional, up to a
+    layout (one block) or the layouts of the states without and with a constraint
+    that moves with a loose feature (two blocks); the data travel in them, model
+    arguments. With ``conditional`` (two blocks), the density lacks the likelihood of
+    the states without such a constraint: the loose block's conditional, up to a
     constant (:func:`_blocked_log_density`).
     """
     zs = [
@@ -429,7 +435,7 @@ class Samples(NamedTuple):
     (chain, draw) of the main block's NUTS and, when some features were sampled in a
     block of their own, the same with the prefix ``loose_`` for that block.
     ``loose_features`` names those features and ``loose_constraints`` the
-    constraints that use them.
+    constraints that move with them (:func:`moving_constraints`).
     """
 
     params: np.ndarray  # (chain, draw, m, 5)
@@ -526,11 +532,11 @@ def _split(layout: Layout, frame: Frame, loose: tuple[int, ...]):
 
     Returns ``(blocks, layouts, loose constraint indices)``: the main block and the
     loose one (y indices), the layout of the groups without a constraint that moves
-    with a loose feature (:func:`anchored_constraints`) and that of the groups with one.
+    with a loose feature (:func:`moving_constraints`) and that of the groups with one.
     """
     loose_slots = np.array([2 * f + j for f in loose for j in (0, 1)])
     main_slots = np.setdiff1d(np.arange(layout.size), loose_slots)
-    uses = anchored_constraints(layout, frame, loose)
+    uses = moving_constraints(layout, frame, loose)
     with_loose = tuple(g for g in layout.groups if set(g.constraints) & set(uses))
     without = tuple(g for g in layout.groups if not set(g.constraints) & set(uses))
     layouts = (layout.with_groups(without), layout.with_groups(with_loose))
