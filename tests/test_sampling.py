@@ -131,6 +131,7 @@ def test_a_constraint_moves_with_the_vertex_that_anchors_its_edge():
     vertex_b = feature_names(layout).index("vertex b")
     moved = moving_constraints(layout, coords.frame, (vertex_b,))
     assert sorted(names[k] for k in moved) == ["b-10", "b-8", "j-10"]
+    assert _split(layout, coords.frame, (vertex_b,))[2] == moved  # the split uses them
     plain = coordinates(layout, found, anchored=False)
     held = moving_constraints(layout, plain.frame, (vertex_b,))
     assert sorted(names[k] for k in held) == ["b-10", "b-8"]
