@@ -1,6 +1,5 @@
 """MAP and NUTS: exact on noise-free data, near the truth with noise, ArviZ-ready output."""
 
-import functools
 import math
 import warnings
 
@@ -253,21 +252,14 @@ def degenerate_data(seed=0, n=150):
     return build_problem(task, demonstrations_from_frame(frame, task))
 
 
-@pytest.mark.parametrize("method", ["map", "nuts", "nuts, the wall apart"])
-def test_degenerate_data_give_a_wide_posterior_and_a_warning(method, monkeypatch):
+@pytest.mark.parametrize("method", ["map", "nuts"])
+def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
     problem = degenerate_data()
-    settings = {"chains": 2, "draws": 100, "warmup": 100} if method != "map" else {}
-    if method == "nuts, the wall apart":
-        # The wall's features (b-8's vertex and edge, indices 1 and 3 of the independent
-        # layout) sampled in a block of their own, as loose features are.
-        import cspace_bayes.fit as fit_module
-        from cspace_bayes.sampling import run_nuts
-
-        monkeypatch.setattr(fit_module, "run_nuts", functools.partial(run_nuts, loose=(1, 3)))
+    settings = {"chains": 2, "draws": 100, "warmup": 100} if method == "nuts" else {}
     with pytest.warns(UndeterminedWarning, match="the data do not determine b-8"):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*(ess|rhat|R-hat).*")
-            result = fit(problem, method.split(",")[0], mode="independent", **settings)
+            result = fit(problem, method, mode="independent", **settings)
     assert np.isfinite(result.params).all() and np.isfinite(result.sd).all()
     b8 = result.constraints.index("b-8")
     assert result.sd[b8, :3].max() > 0.1  # metres: the prior's scale, not a point value
@@ -275,13 +267,10 @@ def test_degenerate_data_give_a_wide_posterior_and_a_warning(method, monkeypatch
     flags = check(result).set_index("constraint")
     assert flags.loc["b-8", "status"] == "needs_more_demonstration"
     if method == "nuts":
-        # At its anchor (cspace_bayes.sampling.Frame) b-8's posterior is near Gaussian:
-        # one NUTS samples it, with no block of its own.
-        attrs = result.posterior.posterior.attrs
-        assert attrs["loose_constraints"] == "" and attrs["loose_features"] == ""
-        assert "loose_diverging" not in result.posterior.sample_stats
-    if method == "nuts, the wall apart":
-        # The block's statistics travel beside the main block's.
+        # In the plain coordinates b-8's posterior is a curved valley, so its features are
+        # sampled in a block of their own (cspace_bayes.sampling), whose statistics travel
+        # beside the main block's. At its anchor it looks near Gaussian (test_sampling):
+        # this fails if the blocks are decided in the anchored coordinates.
         attrs = result.posterior.posterior.attrs
         assert attrs["loose_constraints"] == "b-8"
         assert attrs["loose_features"] == "vertex b-8:b, edge b-8:8"

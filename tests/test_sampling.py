@@ -72,7 +72,8 @@ def test_a_tube_is_loose_and_the_anchored_offset_takes_it_out():
     normal turns (b moves with the vertex and the normal): measured ratios 4.4e3 and
     5.3e3, loose. The floor (b-10), swept over 55° of θ, is curved too (its normal and
     lever arm trade off over y's 0.1 m): 36 and 39. At the anchor (the offset at the mean
-    configuration of each edge's samples) both are near Gaussian: measured 1.01–2.09."""
+    configuration of each edge's samples) both are near Gaussian near the mode: measured
+    1.01–2.09, which is why run_nuts decides the blocks in the plain coordinates."""
     problem = degenerate_data()
     layout, found = mode_of(problem, "independent")
     names = feature_names(layout)
@@ -231,6 +232,20 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     assert "800/800" in capsys.readouterr().err  # numpyro's bar, or ours under a chain method
     assert one.loose_features == () and "loose_diverging" not in one.stats
     np.testing.assert_allclose(one.params[..., :3].std(axis=(0, 1)), 1.0, rtol=0.15)
+
+
+def test_the_loose_blocks_trees_are_capped_at_their_own_depth(monkeypatch):
+    """The loose block's NUTS stops its trees at ``LOOSE_TREE_DEPTH`` (here set to 1: one
+    leapfrog step), the main block's at ``max_tree_depth``."""
+    import cspace_bayes.sampling as sampling
+
+    monkeypatch.setattr(sampling, "LOOSE_TREE_DEPTH", 1)
+    problem = small_data(2)
+    layout, found = mode_of(problem)
+    settings = {"seed": 1, "chains": 2, "draws": 40, "warmup": 40}
+    samples = run_nuts(layout, found, 1.0, loose=(2,), max_tree_depth=4, **settings)
+    assert samples.stats["loose_n_steps"].max() == 1
+    assert 1 < samples.stats["n_steps"].max() <= 15
 
 
 def test_the_loose_block_runs_on_its_conditional_in_numpyros_gibbs(rng):

@@ -14,26 +14,25 @@ data fix best, nearly apart from the vertex and the normal. NUTS samples
 to N(0, I) wherever the Laplace approximation holds.
 
 Where it does not hold, one NUTS over every parameter is slow and does not mix. A
-constraint that its data do not determine can have a posterior that is a thin curved
-tube, bounded only by the prior along its length. The anchored offset straightens the
-tubes that come from b moving with the vertex and the normal (a wall touched at one
-configuration becomes near Gaussian), not all: on the simulated spindle g-5's
-features and vertex c's and edge 15's (c-13, c-15) keep one. There the Laplace
-approximation is off by orders of magnitude a tenth of an sd from
-the mode, NUTS adapts a step size small enough for the tube, and every parameter's
-trajectories run to the tree-depth cap. Such **loose** features
-(:func:`loose_features`: the log density one Laplace sd along one of the feature's
-principal directions is more than :data:`LOOSE_RATIO` times the Gaussian's ½ below the
-mode) are sampled in a block of their own: numpyro's ``Gibbs`` alternates a NUTS
+constraint that its data do not determine (on the simulated spindle: g-5, c-13, c-15)
+has a posterior that is a thin curved tube, bounded only by the prior along its length;
+the Laplace approximation is off by orders of magnitude a tenth of an sd from the mode,
+NUTS adapts a step size small enough for the tube, and every parameter's trajectories
+run to the tree-depth cap. Such **loose** features (:func:`loose_features`: the log
+density one Laplace sd along one of the feature's principal directions, in the plain
+coordinates with b itself, is more than :data:`LOOSE_RATIO` times the Gaussian's ½ below
+the mode; the anchored offset straightens a tube near the mode, where that profile
+looks, but not along its length, so in the sampler's coordinates a tube could pass for
+Gaussian) are sampled in a block of their own: numpyro's ``Gibbs`` alternates a NUTS
 transition of the other features given the loose ones with one of the loose features
 given the rest (Metropolis-within-Gibbs: each kernel leaves its conditional invariant,
-so the pair leaves the posterior invariant), each kernel adapting its own step size
-and dense mass matrix, each block whitened by the Laplace covariance of its
-conditional. The rest then takes the steps that its near-Gaussian conditional allows.
-The loose block's kernel evaluates only the terms of the log density that its
-coordinates move (the likelihood of the states with a constraint that moves with a
-loose feature, the prior and the Jacobian): the states without one are most of the
-data, and their likelihood is a constant of its conditional.
+so the pair leaves the posterior invariant), each kernel adapting its own step size and
+dense mass matrix, each block whitened by the Laplace covariance of its conditional. The
+rest then takes the steps that its near-Gaussian conditional allows. The loose block's
+kernel evaluates only the terms of the log density that its coordinates move (the
+likelihood of the states with a constraint that moves with a loose feature, the prior
+and the Jacobian): the states without one are most of the data, and their likelihood is
+a constant of its conditional.
 """
 
 from __future__ import annotations
@@ -80,18 +79,20 @@ __all__ = [
 ]
 
 #: A feature is loose when the log density one Laplace sd from the mode along one of
-#: its principal directions falls by more than this many times the Gaussian's ½. On the
-#: simulated spindle, in the anchored coordinates (:class:`Frame`), g-5's features give
-#: 198 to 7.9e4, vertex c's and edge 15's 77 to 1.4e3 (seeds 0, 2, 6), every other
-#: feature 1 to 1.3; on the small test tasks every feature 1 to 2.1. At 100 vertex c
-#: and edge 15 (77 and 93 on seed 6) stayed in the main block there, whose trees then
-#: followed their tube: 386 s for the fit against 87 s for NUTS at 10.
-LOOSE_RATIO = 10.0
-#: Tree depth of the loose block's NUTS (trajectories of at most 31 steps). Its chains
-#: do not mix at any depth tried (the constraints are flagged by R-hat and by their
-#: sds): on the simulated spindle, seed 0, depth 7 doubled the loose parameters'
-#: bulk ESS (about 10 to 16–22 of 4000 draws) for half as much time again.
-LOOSE_TREE_DEPTH = 5
+#: its principal directions, in the plain coordinates (the offset b itself, not the
+#: anchored s), falls by more than this many times the Gaussian's ½. On the
+#: simulated spindle (seeds 0–3, 23, 84) the features of g-5, c-13 and c-15 give
+#: 1.6e3 to 1.5e9 and every other feature 1 to 5.8.
+LOOSE_RATIO = 100.0
+#: Tree depth of the loose block's NUTS (trajectories of at most 127 steps). Its chains
+#: mix slowly (the constraints are flagged by their sds), and the determined constraints
+#: that share states with them (b-10 with g-5, d-16 with c-15 on the simulated spindle)
+#: follow where they sit. On the spindle at the defaults, seeds 0–19 (docs/model.md): at
+#: depth 5 b-10's R-hat exceeded 1.01 in 3 seeds (up to 1.0185; 105 s per fit), at depth
+#: 7 no determined constraint's did in any (at most 1.0056; 145 s per fit), and the
+#: loose constraints' smallest bulk ESS (median over seeds) rose from 6–14 to 16–116
+#: of 4000 draws.
+LOOSE_TREE_DEPTH = 7
 #: The acceptance rate that the step size of the main block is adapted to (numpyro's
 #: default is 0.8). The main block's conditional is close to Gaussian at the mode, but
 #: a couple of sds out its curvature rises (on the simulated spindle, seed 0, with the
@@ -318,7 +319,10 @@ def profile_ratios(layout: Layout, coords: Coordinates, length_scale: float) -> 
 def loose_features(layout: Layout, coords: Coordinates, length_scale: float) -> tuple[int, ...]:
     """Features whose :func:`profile_ratios` exceed :data:`LOOSE_RATIO`.
 
-    Indices into ``vertices + edges`` of the layout (vertices first).
+    Indices into ``vertices + edges`` of the layout (vertices first). :func:`run_nuts`
+    passes the plain coordinates (``coordinates(..., anchored=False)``): the anchored
+    offsets straighten a tube near the mode, where the one-sd profile looks, but not
+    along its length, so in them a tube can pass for Gaussian (docs/model.md).
     """
     ratios = profile_ratios(layout, coords, length_scale)
     return tuple(int(f) for f in np.flatnonzero(ratios > LOOSE_RATIO))
@@ -580,7 +584,8 @@ def run_nuts(
         raise ValueError(f"chain_method must be one of {CHAIN_METHODS}, not {chain_method!r}")
     coords = coordinates(layout, mode)
     if loose is None:
-        loose = loose_features(layout, coords, length_scale)
+        plain = coordinates(layout, mode, anchored=False)
+        loose = loose_features(layout, plain, length_scale)
     loose = tuple(loose)
     every = len(layout.vertices) + len(layout.edges)
     if loose and len(loose) < every:
