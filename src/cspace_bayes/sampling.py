@@ -566,9 +566,10 @@ def run_nuts(
     Every chain starts at the mode; the dense mass matrix is adapted from the
     identity, which the whitening makes a good first guess. ``max_tree_depth``
     bounds a trajectory at 2**depth leapfrog steps (numpyro's default, 10).
-    Features that :func:`loose_features` finds (or the feature indices ``loose``,
-    vertices first, when given) are sampled in a block of their own, with trees
-    of depth at most :data:`LOOSE_TREE_DEPTH` (see the module's text).
+    Features that :func:`loose_features` finds in the plain coordinates (or the
+    feature indices ``loose``, vertices first, when given) are sampled in a block of
+    their own, with trees of depth at most :data:`LOOSE_TREE_DEPTH`; both blocks
+    sample in the anchored coordinates (:class:`Frame`; see the module's text).
 
     ``chain_method``: ``"parallel"`` (the default) spreads the chains over the
     host devices (:func:`spread_chains`; as many as share the chains evenly,
