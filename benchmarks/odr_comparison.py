@@ -63,7 +63,7 @@ def _odr(model, q, noise_sd, start):
 def _oriented(est, truth_angle):
     """(b, c, d, α) with the normal's sign chosen nearest the truth (one line, two normals),
     and whether it was flipped. Without the samples before a contact (one state's data
-    alone) SPEC §2's approach rule cannot run, and the fallback may pick the other sign."""
+    alone) the approach rule cannot run, and the fallback may pick the other sign."""
     b, c, d, alpha = est
     flipped = math.cos(alpha - truth_angle) < 0
     if flipped:

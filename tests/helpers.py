@@ -1,4 +1,4 @@
-"""Helpers shared by the tests: a task file in the form of SPEC §3."""
+"""Helpers shared by the tests: a task file in the documented form."""
 
 GOOD = """
 name = "spindle-insertion"

@@ -1,4 +1,4 @@
-"""The command line end to end: files of SPEC §3, one clear error, nothing half-written."""
+"""The command line end to end: the results files, one clear error, nothing half-written."""
 
 import io
 import os
@@ -33,6 +33,7 @@ def tls_fit(simulated, out):
 
 def test_simulate_writes_task_data_and_truth(simulated):
     assert sorted(p.name for p in simulated.iterdir()) == [
+        ".cspace-bayes",
         "demonstrations.csv",
         "task.toml",
         "truth.csv",
@@ -89,21 +90,23 @@ def test_bad_input_exits_2_with_one_message_and_writes_nothing(simulated, tmp_pa
 
 def test_existing_results_are_replaced_only_when_complete(simulated, tmp_path, monkeypatch):
     out = tmp_path / "R"
-    out.mkdir()
-    (out / "old.txt").write_text("previous results")
-    import cspace_bayes.results as results
+    assert main([*tls_fit(simulated, out), "--no-report"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    import cspace_bayes.report as report
 
-    def broken(self):
+    def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(results.FitResult, "flag_table", broken)
-    with pytest.raises(RuntimeError):
+    # The failure comes inside the folder's write (the report is its last file), after
+    # summary.csv and the rest are in the temporary folder.
+    monkeypatch.setattr(report, "report_html", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
         main(tls_fit(simulated, out))
-    assert (out / "old.txt").read_text() == "previous results"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]  # no temporary folder left
     monkeypatch.undo()
-    main(tls_fit(simulated, out))
-    assert not (out / "old.txt").exists() and (out / "summary.csv").exists()
+    assert main(tls_fit(simulated, out)) == 0
+    assert (out / "report.html").exists() and (out / "summary.csv").exists()
     # The temporary folder and files were private; what lands has the usual modes.
     umask = os.umask(0)
     os.umask(umask)

@@ -29,7 +29,7 @@ def random_q(rng, n=None):
 
 
 def world_vertex_and_edge(name, q, params):
-    """The contact vertex and edge in the world frame F_a, built from SPEC §1 geometry."""
+    """The contact vertex and edge in the world frame F_a, built from rigid-body geometry."""
     b, c, d, e, f = params
     y, z, theta, delta = q
     A, R, n = np.array([y, z]), rot(theta), np.array([e, f])

@@ -1,4 +1,4 @@
-"""SPEC §2's sign convention: the approach side, else the angle in (−π/2, π/2]."""
+"""The normal's sign convention: the approach side, else the angle in (−π/2, π/2]."""
 
 import numpy as np
 

@@ -166,13 +166,22 @@ def test_cli_report_errors_exit_2_with_one_line(tmp_path, capsys):
     assert "no such results folder" in capsys.readouterr().err
 
 
-def test_write_report_replaces_the_file_whole(tmp_path):
+def test_write_report_replaces_its_own_file_whole_and_a_users_only_by_force(tmp_path):
     result = fit(small_data(3), "tls")
+    results = Results.from_fit(result)
     out = tmp_path / "report.html"
-    out.write_text("old")
-    write_report(Results.from_fit(result), result.problem, out)
-    assert out.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
+    write_report(results, result.problem, out)
+    first = out.read_text(encoding="utf-8")
+    write_report(results, result.problem, out)  # its own report: replaced
+    assert out.read_text(encoding="utf-8").startswith("<!DOCTYPE html>") and first
     assert [p.name for p in tmp_path.iterdir()] == ["report.html"]
+    mine = tmp_path / "mine.html"
+    mine.write_text("my page")
+    with pytest.raises(InputError, match="did not write it"):
+        write_report(results, result.problem, mine)
+    assert mine.read_text() == "my page"
+    write_report(results, result.problem, mine, force=True)
+    assert mine.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
 
 
 def test_results_without_an_estimate_of_a_fitted_constraint_are_refused():

@@ -62,7 +62,7 @@ def test_noise_free_spindle_recovers_every_identified_constraint(spindle):
         else:
             assert relative > 1e-8, name
             assert error[m] < 1e-9, (name, error[m])
-    # The normal's sign comes from the approach side, as SPEC §2 asks.
+    # The normal's sign comes from the approach side, as the sign convention asks.
     assert set(result.orientation) == {"approach"}
 
 

@@ -1,4 +1,4 @@
-"""The ``cspace-bayes`` command line (SPEC §4).
+"""The ``cspace-bayes`` command line.
 
 ::
 
@@ -36,6 +36,12 @@ def _positive_int(text):
     return value
 
 
+_FORCE_HELP = (
+    "replace an existing --out that cspace-bayes did not write, and everything in it "
+    "(without it, only a new, empty or cspace-bayes output is replaced)"
+)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cspace-bayes",
@@ -47,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("scene", choices=["spindle"], help="the scene to simulate")
     sim.add_argument("--out", required=True, type=Path, help="folder to write")
     sim.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    sim.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
     fit = sub.add_parser("fit", help="fit every constraint of a task to demonstration data")
     fit.add_argument("task", type=Path, help="the task file (TOML)")
@@ -75,12 +82,14 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument(
         "--no-report", action="store_true", help="do not write report.html into the folder"
     )
+    fit.add_argument("--force", action="store_true", help=_FORCE_HELP)
     rep = sub.add_parser("report", help="write the HTML report of a results folder")
     rep.add_argument("results", type=Path, help="results folder of cspace-bayes fit")
     rep.add_argument(
         "--truth", type=Path, help="true parameters (truth.csv) to show beside the estimates"
     )
     rep.add_argument("--out", type=Path, help="file to write (default RESULTS/report.html)")
+    rep.add_argument("--force", action="store_true", help=_FORCE_HELP)
     den = sub.add_parser(
         "denoise", help="project demonstrations onto the fitted C-surfaces, with uncertainty"
     )
@@ -99,21 +108,19 @@ def _parser() -> argparse.ArgumentParser:
         default=5.0,
         help="mark samples moved further than this many noise sds as 'far' (default 5)",
     )
+    den.add_argument("--force", action="store_true", help=_FORCE_HELP)
     return parser
 
 
 def _denoise(args) -> int:
     from cspace_bayes.data import load_demonstrations
-    from cspace_bayes.denoise import denoise
+    from cspace_bayes.denoise import check_denoised_out, denoise, write_denoised
     from cspace_bayes.errors import InputError
-    from cspace_bayes.store import load_results, write_file_atomically
+    from cspace_bayes.store import load_results
     from cspace_bayes.task import load_task
 
-    suffix = args.out.suffix.lower()
-    if suffix not in (".csv", ".parquet"):
-        raise InputError(
-            f"{args.out}: unknown output type {suffix!r}; name a .csv or .parquet file"
-        )
+    inputs = (args.task, args.data, *_folder_files(args.posterior))
+    check_denoised_out(args.out, force=args.force, inputs=inputs)  # before the projections
     task = load_task(args.task)
     demos = load_demonstrations(args.data, task)
     results = load_results(args.posterior)
@@ -128,14 +135,7 @@ def _denoise(args) -> int:
         )
     except InputError as err:
         raise InputError(f"{args.data}: {err}") from None
-
-    def write(path):
-        if suffix == ".csv":
-            table.to_csv(path, index=False, float_format="%.9g")
-        else:
-            table.to_parquet(path, index=False)
-
-    write_file_atomically(args.out, write)
+    write_denoised(table, args.out, force=args.force, inputs=inputs)
     counts = result.counts()
     print(
         f"denoised {len(table)} samples with {result.draws.shape[0]} posterior draws: "
@@ -148,10 +148,11 @@ def _denoise(args) -> int:
 
 
 def _simulate(args) -> int:
+    from cspace_bayes.outputs import check_folder_out, write_folder_atomically
     from cspace_bayes.simulate import simulate_spindle
-    from cspace_bayes.store import write_folder_atomically
     from cspace_bayes.task import task_to_toml
 
+    check_folder_out(args.out, "simulation", force=args.force)
     sim = simulate_spindle(seed=args.seed)
 
     def write(folder):
@@ -159,7 +160,7 @@ def _simulate(args) -> int:
         sim.demonstrations.to_csv(folder / "demonstrations.csv", index=False, float_format="%.9g")
         sim.truth.to_csv(folder / "truth.csv", index=False)
 
-    write_folder_atomically(args.out, write)
+    write_folder_atomically(args.out, "simulation", write, force=args.force)
     counts = sim.demonstrations.groupby("demo").size()
     print(
         f"wrote {args.out}/task.toml, demonstrations.csv ({len(sim.demonstrations)} samples in "
@@ -172,11 +173,15 @@ def _fit(args) -> int:
     from cspace_bayes.data import load_demonstrations
     from cspace_bayes.errors import FitWarning
     from cspace_bayes.fit import fit
+    from cspace_bayes.outputs import check_folder_out, write_folder_atomically
     from cspace_bayes.problem import build_problem
     from cspace_bayes.report import write_report
-    from cspace_bayes.store import Results, write_folder_atomically, write_results
+    from cspace_bayes.store import Results, write_results
     from cspace_bayes.task import load_task
 
+    inputs = (args.task, args.data)
+    # Refused before the fit, not after minutes of sampling (and checked again at the write).
+    check_folder_out(args.out, "results", force=args.force, inputs=inputs)
     task = load_task(args.task)
     demos = load_demonstrations(args.data, task)
     problem = build_problem(task, demos)
@@ -209,7 +214,7 @@ def _fit(args) -> int:
         if not args.no_report:
             write_report(Results.from_fit(result), problem, folder / "report.html")
 
-    write_folder_atomically(args.out, write)
+    write_folder_atomically(args.out, "results", write, force=args.force, inputs=inputs)
     table = result.estimates()
     flags = result.flag_table().set_index("constraint")["status"]
     table["status"] = flags.reindex(table.index)
@@ -226,15 +231,25 @@ def _fit(args) -> int:
 
 
 def _report(args) -> int:
+    from cspace_bayes.outputs import check_file_out, is_report_file
     from cspace_bayes.report import load_truth, write_report
     from cspace_bayes.store import load_results
 
+    out = args.out or args.results / "report.html"
+    inputs = (args.truth, *_folder_files(args.results))
+    check_file_out(out, ours=is_report_file, force=args.force, inputs=inputs)
     results = load_results(args.results)
     problem = results.problem()
     truth = None if args.truth is None else load_truth(args.truth, problem.constraints)
-    out = write_report(results, problem, args.out or args.results / "report.html", truth)
+    out = write_report(results, problem, out, truth, force=args.force, inputs=inputs)
     print(f"wrote {out}")
     return 0
+
+
+def _folder_files(folder: Path) -> list[Path]:
+    """The files a command reads from a results folder, which its output may not replace."""
+    names = ("summary.csv", "flags.csv", "task.toml", "demonstrations.csv", "posterior.nc")
+    return [folder / name for name in names]
 
 
 def _pandas_print_options():

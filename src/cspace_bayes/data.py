@@ -1,4 +1,4 @@
-"""Demonstration data (SPEC §3): one row per sample, ``demo, t, state, y, z, theta, delta``.
+"""Demonstration data: one row per sample, ``demo, t, state, y, z, theta, delta``.
 
 :func:`load_demonstrations` reads CSV or Parquet with pandas, checks every row
 against the task and returns :class:`Demonstrations`, whose ``q`` array is in

@@ -31,6 +31,7 @@ from __future__ import annotations
 import functools
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +41,12 @@ import pandas as pd
 from cspace_bayes.data import Demonstrations, demonstrations_from_frame
 from cspace_bayes.errors import InputError
 from cspace_bayes.models import PARAMETER_NAMES
+from cspace_bayes.outputs import (
+    PARQUET_GENERATOR,
+    check_file_out,
+    is_denoised_file,
+    write_file_atomically,
+)
 from cspace_bayes.projection import project
 from cspace_bayes.surfaces import MAX_SLOTS, slot_residual
 from cspace_bayes.task import Task
@@ -49,11 +56,13 @@ __all__ = [
     "MAX_DISTANCE",
     "STATUSES",
     "Denoised",
+    "check_denoised_out",
     "denoise",
     "denoise_configurations",
     "denoised_table",
     "path_draws",
     "posterior_draws",
+    "write_denoised",
 ]
 
 COORDINATES = ("y", "z", "theta", "delta")
@@ -346,3 +355,46 @@ def path_draws(demos: Demonstrations, result: Denoised, demo: str):
         },
         name=f"denoised path of demonstration {demo}",
     )
+
+
+def check_denoised_out(out, *, force: bool = False, inputs=()) -> Path:
+    """Refuse an ``--out`` table that :func:`write_denoised` may not write.
+
+    It must end in ``.csv`` or ``.parquet``, be new or a table of ours
+    (:func:`is_denoised_file`) unless ``force``, and never be one of ``inputs``
+    or a folder (:func:`~cspace_bayes.outputs.check_file_out`).
+
+    Raises
+    ------
+    InputError
+        Naming ``out``, what is wrong and what to do instead.
+    """
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise InputError(
+            f"--out {out}: unknown output type {suffix!r}; name a .csv or .parquet file"
+        )
+    return check_file_out(out, ours=is_denoised_file, force=force, inputs=inputs)
+
+
+def write_denoised(table: pd.DataFrame, out, *, force: bool = False, inputs=()) -> Path:
+    """Write a :func:`denoise` table to ``out`` (``.csv`` or ``.parquet``), atomically.
+
+    ``out`` is checked first by :func:`check_denoised_out`. Parquet files carry a
+    generator tag in their schema's metadata, by which a rerun knows them as ours.
+    """
+    out = check_denoised_out(out, force=force, inputs=inputs)
+
+    def write(path):
+        if out.suffix.lower() == ".csv":
+            table.to_csv(path, index=False, float_format="%.9g")
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        arrow = pa.Table.from_pandas(table, preserve_index=False)
+        metadata = {**(arrow.schema.metadata or {}), **PARQUET_GENERATOR}
+        pq.write_table(arrow.replace_schema_metadata(metadata), path)
+
+    return write_file_atomically(out, write)

@@ -1,6 +1,6 @@
 """Which constraints are determined well enough, and which fits did not converge.
 
-Three kinds of check give each constraint a status (SPEC §3 ``flags.csv``):
+Three kinds of check give each constraint a status (``flags.csv``):
 
 * **convergence** (``nuts`` only), with ArviZ's figures: R-hat above
   :data:`RHAT_MAX`, bulk or tail ESS below :data:`ESS_MIN`, any divergent

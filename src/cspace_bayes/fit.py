@@ -4,7 +4,8 @@ The pipeline of ``map`` and ``nuts``: a noise-aware algebraic start for each
 constraint (:mod:`cspace_bayes.fns`, or TLS-free zeros for a model without a
 linear form), the posterior mode (:func:`cspace_bayes.posterior.find_mode`),
 then either the Laplace standard deviations (``map``) or NUTS from the mode
-(``nuts``). Reported normals follow SPEC §2's sign convention.
+(``nuts``). Reported normals point to the approach side
+(:mod:`cspace_bayes.orientation`).
 """
 
 from __future__ import annotations
@@ -405,7 +406,7 @@ def laplace_draws(layout, flat, cov, *, seed: int, n: int = LAPLACE_DRAWS) -> np
 
 
 def _datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: int, loose=((), ())):
-    """The ArviZ DataTree of SPEC §3: posterior ``b c d e f``, dims (chain, draw, constraint).
+    """The ArviZ DataTree of ``posterior.nc``: ``b c d e f``, dims (chain, draw, constraint).
 
     For ``map`` the "posterior" holds draws of the Laplace approximation (one
     chain, no sampler statistics), so that every fit with an uncertainty leaves

@@ -1,4 +1,4 @@
-r"""Contact-constraint models: one scalar C-surface equation each (SPEC §2).
+r"""Contact-constraint models: one scalar C-surface equation each.
 
 A configuration is ``q = (y, z, theta, delta)`` and the parameters of a
 constraint are ``params = (b, c, d, e, f)``, where ``(c, d)`` is the contact
@@ -81,7 +81,7 @@ class ConstraintModel(NamedTuple):
         ``phi(q, params) -> scalar``, a pure JAX function of one configuration
         ``q = (y, z, theta, delta)`` and ``params = (b, c, d, e, f)``. It must
         satisfy ``phi(q, (-b, c, d, -e, -f)) == -phi(q, (b, c, d, e, f))``, the
-        sign symmetry of SPEC §2.
+        sign symmetry of the normal.
     vertex_part, edge_part : str
         Where the vertex ``(c, d)`` and the edge ``(b, e, f)`` live: ``"body"``,
         ``"head"`` or ``"environment"``.

@@ -1,4 +1,4 @@
-r"""The sign convention of SPEC §2: which of ``(b, e, f)`` and ``(-b, -e, -f)`` to report.
+r"""The sign convention of the normal: which of ``(b, e, f)`` and ``(-b, -e, -f)`` to report.
 
 Both describe the same C-surface. The reported one is the *outward* normal:
 :math:`\phi > 0` on the side the contact was approached from, judged on the
@@ -93,7 +93,7 @@ def orient(
 
 
 def orient_all(problem, params: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Which constraints of ``problem`` to flip so that ``params`` (m, 5) follow SPEC §2.
+    """Which constraints of ``problem`` to flip so that ``params`` (m, 5) follow the convention.
 
     Returns
     -------

@@ -2,7 +2,7 @@
 
 :func:`build_problem` forms the paper's Ω* (the distinct constraints of the
 demonstration), the data set of each constraint (every sample whose state holds
-it), the features they share (SPEC §2) and the samples of each contact state.
+it), the features they share  and the samples of each contact state.
 Everything here is plain arrays of indices; the estimators work from it.
 """
 

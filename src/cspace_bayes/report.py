@@ -35,8 +35,14 @@ import pandas as pd
 from cspace_bayes.advice import MIN_SPAN
 from cspace_bayes.errors import InputError
 from cspace_bayes.models import PARAMETER_NAMES
+from cspace_bayes.outputs import (
+    GENERATOR_TAG,
+    check_file_out,
+    is_report_file,
+    write_file_atomically,
+)
 from cspace_bayes.problem import Problem
-from cspace_bayes.store import Results, write_file_atomically
+from cspace_bayes.store import Results
 
 __all__ = ["load_truth", "report_html", "write_report"]
 
@@ -369,6 +375,7 @@ def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None =
     when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
+{GENERATOR_TAG}
 <title>cspace_bayes report: {html.escape(task.name)}</title>
 <style>{_CSS}</style></head><body>
 <h1>C-space estimates: {html.escape(task.name)}</h1>
@@ -398,8 +405,15 @@ and trace plots.</p>
 """
 
 
-def write_report(results: Results, problem: Problem, out, truth=None) -> Path:
-    """Write :func:`report_html` to ``out`` atomically; returns the path."""
+def write_report(
+    results: Results, problem: Problem, out, truth=None, *, force=False, inputs=()
+) -> Path:
+    """Write :func:`report_html` to ``out`` atomically; returns the path.
+
+    ``out`` must be new or a report of ours (:func:`is_report_file`); ``force``
+    overwrites another file. It is never one of ``inputs``, nor a folder.
+    """
+    check_file_out(out, ours=is_report_file, force=force, inputs=inputs)
     page = report_html(results, problem, truth)
     return write_file_atomically(out, lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
 

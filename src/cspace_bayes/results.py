@@ -1,4 +1,4 @@
-"""The result of a fit, and its tables in the form of SPEC §3."""
+"""The result of a fit, and its tables in the form of the results folder's files."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ class FitResult:
     posterior : object or None
         The ArviZ DataTree of a sampled posterior.
     flags : pandas.DataFrame or None
-        The diagnostics table (SPEC §3 ``flags.csv``); ``None`` until checked.
+        The diagnostics table (``flags.csv``); ``None`` until checked.
     mode : object or None
         For ``map`` and ``nuts``, the posterior mode found on the way
         (:class:`cspace_bayes.posterior.Mode`).
@@ -83,7 +83,7 @@ class FitResult:
         return self.problem.constraints
 
     def summary(self) -> pd.DataFrame:
-        """One row per (constraint, parameter), the columns of SPEC §3 ``summary.csv``."""
+        """One row per (constraint, parameter), the columns of ``summary.csv``."""
         m = len(self.constraints)
         table = pd.DataFrame(
             {

@@ -123,7 +123,7 @@ class Frame:
 
     where k (``anchor_of``) is the constraint on the edge with the most samples and
     :math:`\bar q_k` (``anchor_q``) their mean configuration: :math:`s = -\varphi_k(\bar
-    q_k)`. Every model of SPEC §2 has this form, and for any model ``phi`` the map is
+    q_k)`. Every built-in model has this form, and for any model ``phi`` the map is
     :math:`b = s + \varphi_k(\bar q_k; 0, c, d, e, f)`. Why: on narrow data the data fix
     :math:`\varphi_k` near :math:`\bar q_k` to the noise over √n, but not the vertex
     along its lever arm nor the normal exactly; with b itself as the coordinate, moving

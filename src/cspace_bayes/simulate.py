@@ -1,4 +1,6 @@
-r"""A simulated planar spindle insertion in the spirit of the paper (SPEC §1–2).
+r"""A simulated planar spindle insertion in the spirit of the paper.
+
+Frames and models are those of :mod:`cspace_bayes.models`.
 
 The scene (metres; see ``docs/simulator.md`` for a figure):
 
@@ -262,7 +264,7 @@ class SimulatedTask(NamedTuple):
     ----------
     task : Task
     demonstrations : pandas.DataFrame
-        Measured samples, the columns of SPEC §3 (angles in radians).
+        Measured samples, the columns of a demonstrations file (angles in radians).
     truth : pandas.DataFrame
         One row per constraint: ``constraint, b, c, d, e, f``.
     true_q : numpy.ndarray, shape (n, 4)

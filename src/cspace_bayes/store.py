@@ -1,8 +1,10 @@
-"""Results folders (SPEC §3): written whole or not at all, and read back.
+"""Results folders: written whole or not at all, and read back.
 
 :func:`save_results` writes into a temporary folder beside ``out`` and renames
 it into place only once every file is complete; an existing ``out`` is replaced
-only then. :func:`load_results` reads a folder back for another program.
+only then, and only when it is a results folder of ours
+(:mod:`cspace_bayes.outputs`). :func:`load_results` reads a folder back for
+another program.
 
 A folder holds ``summary.csv``, ``flags.csv``, ``task.toml`` and
 ``demonstrations.csv`` (the task and the samples as fitted, so that a report or
@@ -12,9 +14,6 @@ and, when written by ``cspace-bayes fit``, ``report.html``.
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -22,6 +21,7 @@ import pandas as pd
 
 from cspace_bayes.data import Demonstrations, load_demonstrations
 from cspace_bayes.errors import InputError
+from cspace_bayes.outputs import write_folder_atomically
 from cspace_bayes.problem import Problem, build_problem
 from cspace_bayes.results import FitResult
 from cspace_bayes.task import Task, load_task, task_to_toml
@@ -30,58 +30,8 @@ __all__ = [
     "Results",
     "load_results",
     "save_results",
-    "write_file_atomically",
-    "write_folder_atomically",
     "write_results",
 ]
-
-
-def _umask() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return umask
-
-
-def write_folder_atomically(out, write) -> Path:
-    """Call ``write(tmp_folder)``, then move the folder to ``out``, replacing it.
-
-    If ``write`` raises, nothing is left behind and ``out`` is untouched.
-    """
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        write(tmp)
-        tmp.chmod(0o777 & ~_umask())  # mkdtemp makes the folder private; give it a usual mode
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            old.rmdir()
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
-
-
-def write_file_atomically(out, write) -> Path:
-    """Call ``write(tmp_path)`` for a file beside ``out``, then rename it to ``out``."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=out.parent)
-    os.close(handle)
-    tmp = Path(name)
-    try:
-        write(tmp)
-        tmp.chmod(0o666 & ~_umask())  # mkstemp makes the file private; give it a usual mode
-        tmp.replace(out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return out
 
 
 def write_results(result: FitResult, folder) -> None:
@@ -97,9 +47,16 @@ def write_results(result: FitResult, folder) -> None:
         result.posterior.to_netcdf(folder / "posterior.nc", engine="h5netcdf")
 
 
-def save_results(result: FitResult, out) -> Path:
-    """Write the results folder ``out`` (:func:`write_results`), whole or not at all."""
-    return write_folder_atomically(out, lambda folder: write_results(result, folder))
+def save_results(result: FitResult, out, *, force: bool = False) -> Path:
+    """Write the results folder ``out`` (:func:`write_results`), whole or not at all.
+
+    ``out`` must be new, empty or a results folder of ours; ``force`` replaces any
+    other folder (:func:`cspace_bayes.outputs.check_folder_out` says which are
+    refused even then).
+    """
+    return write_folder_atomically(
+        out, "results", lambda folder: write_results(result, folder), force=force
+    )
 
 
 class Results(NamedTuple):

@@ -1,4 +1,4 @@
-"""The task file (SPEC §3): noise, tolerances, constraints and states.
+"""The task file: noise, tolerances, constraints and states.
 
 :func:`load_task` reads a TOML task file into a frozen :class:`Task`; every
 problem found is an :class:`~cspace_bayes.errors.InputError` naming the file and
@@ -124,7 +124,12 @@ def _positive_number(table, key, source, prefix):
 
 def _table(raw, key, source):
     if key not in raw:
-        _fail(source, f"[{key}]", "missing table", f"add a [{key}] table (see SPEC §3)")
+        _fail(
+            source,
+            f"[{key}]",
+            "missing table",
+            f"add a [{key}] table (see docs/guide.md, 'The task file')",
+        )
     if not isinstance(raw[key], dict):
         _fail(source, key, "is not a table", f"write it as a [{key}] table")
     return raw[key]
@@ -198,7 +203,7 @@ def load_task(path) -> Task:
     Parameters
     ----------
     path : str or path-like
-        A TOML file in the form of SPEC §3.
+        A TOML file in the form of docs/guide.md, 'The task file'.
 
     Returns
     -------
@@ -218,7 +223,9 @@ def load_task(path) -> Task:
             f"{source}: cannot read the task file ({err.strerror}); check the path"
         ) from None
     if not text.strip():
-        raise InputError(f"{source}: the task file is empty; write a task as SPEC §3 describes")
+        raise InputError(
+            f"{source}: the task file is empty; write a task as docs/guide.md describes"
+        )
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

@@ -12,7 +12,8 @@ the sum of squared orthogonal distances of the rows to the hyperplane (eq. 7):
 singular value. Every column, the constant one included, is treated as noisy
 with equal variance, exactly as the paper does; this is the baseline, kept
 faithful even where it is poor. ``(b, c, d, e, f)`` are read back from
-:math:`\beta`, the normal made unit and oriented by SPEC §2.
+:math:`\beta`, the normal made unit and oriented to the approach side
+(:mod:`cspace_bayes.orientation`).
 """
 
 from __future__ import annotations
