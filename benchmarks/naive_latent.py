@@ -35,7 +35,7 @@ def main():
 
     from cspace_bayes import build_problem
     from cspace_bayes.data import demonstrations_from_frame
-    from cspace_bayes.fit import fit
+    from cspace_bayes.fitting import fit
     from cspace_bayes.simulate import simulate_spindle
 
     sim = simulate_spindle(seed=args.seed)

@@ -17,7 +17,8 @@ Prints, for the simulated task (joint mode):
   sampler itself costs per step.
 
 `--xla-default` removes the XLA flag that `cspace_bayes` adds on import (see
-`cspace_bayes.xla_flags`), to measure XLA's defaults. Figures are in docs/model.md.
+`cspace_bayes.xla_flags`), to measure XLA's defaults. Figures are in
+docs/lab/2026-12-model-record.md.
 """
 
 import argparse
@@ -53,9 +54,9 @@ def main():
 
     from cspace_bayes import build_problem
     from cspace_bayes.data import demonstrations_from_frame
-    from cspace_bayes.fit import starting_estimates
-    from cspace_bayes.likelihood import make_layout
+    from cspace_bayes.fitting import starting_estimates
     from cspace_bayes.posterior import find_mode, initial_flat
+    from cspace_bayes.problem import make_layout
     from cspace_bayes.sampling import _log_density_y, coordinates, run_nuts, whitening
     from cspace_bayes.simulate import simulate_spindle
 

@@ -83,10 +83,10 @@ def main():
 
     from cspace_bayes import build_problem
     from cspace_bayes.data import demonstrations_from_frame
-    from cspace_bayes.fit import fit, starting_estimates
+    from cspace_bayes.fitting import fit, starting_estimates
     from cspace_bayes.kcr import kcr_bound
-    from cspace_bayes.likelihood import make_layout
     from cspace_bayes.posterior import initial_flat
+    from cspace_bayes.problem import make_layout
     from cspace_bayes.simulate import measure, true_paths
 
     z90 = 1.6448536269514722

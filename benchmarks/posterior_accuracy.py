@@ -53,13 +53,14 @@ def main():
 
     import jax
 
-    from cspace_bayes import build_problem, fit_tls
+    from cspace_bayes import build_problem
     from cspace_bayes.data import demonstrations_from_frame
-    from cspace_bayes.fit import fit
+    from cspace_bayes.fitting import fit
     from cspace_bayes.kcr import kcr_bound
-    from cspace_bayes.likelihood import make_layout
     from cspace_bayes.posterior import initial_flat
+    from cspace_bayes.problem import make_layout
     from cspace_bayes.simulate import measure, true_paths
+    from cspace_bayes.tls import fit_tls
 
     paths = true_paths()
     sim = measure(paths, 0)

@@ -10,9 +10,10 @@ import time
 import numpy as np
 import pandas as pd
 
-from cspace_bayes import build_problem, fit_tls
+from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.simulate import measure, true_paths
+from cspace_bayes.tls import fit_tls
 
 
 def main():

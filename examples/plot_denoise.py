@@ -21,7 +21,7 @@ import numpy as np
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.denoise import denoise, path_draws
-from cspace_bayes.fit import fit
+from cspace_bayes.fitting import fit
 from cspace_bayes.simulate import simulate_spindle
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "figures" / "denoise.png"

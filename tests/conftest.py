@@ -42,7 +42,7 @@ def spindle_map(spindle):
     from cspace_bayes import build_problem
     from cspace_bayes.data import demonstrations_from_frame
     from cspace_bayes.errors import UndeterminedWarning
-    from cspace_bayes.fit import fit
+    from cspace_bayes.fitting import fit
 
     demos = demonstrations_from_frame(spindle.demonstrations, spindle.task)
     with pytest.warns(UndeterminedWarning, match=r"do not determine g-5:"):

@@ -10,10 +10,10 @@ from cspace_bayes.advice import COLUMN, _path_on_surface, advise, data_rate
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import UndeterminedWarning
-from cspace_bayes.fit import fit
+from cspace_bayes.fitting import fit
 from cspace_bayes.kcr import kcr_bound
-from cspace_bayes.likelihood import make_layout
 from cspace_bayes.posterior import initial_flat
+from cspace_bayes.problem import make_layout
 
 
 def test_flags_follow_the_accuracy_limit_and_flagged_ones_get_advice(

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import cspace_bayes.fit as fit_module
+import cspace_bayes.fitting as fit_module
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.dependence import (
@@ -19,9 +19,10 @@ from cspace_bayes.dependence import (
 )
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import DependentWarning
-from cspace_bayes.fit import fit, search_mode
-from cspace_bayes.likelihood import make_layout, state_gradients
+from cspace_bayes.fitting import fit, search_mode
+from cspace_bayes.likelihood import state_gradients
 from cspace_bayes.posterior import find_mode, initial_flat
+from cspace_bayes.problem import make_layout
 from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
 
 TRUTH = np.array([FLOOR, WALL])
@@ -96,7 +97,7 @@ def test_a_state_whose_surfaces_cross_is_independent_and_one_surface_is_not():
     assert weaker_features(layout, dependence(layout, truth)) == ([], [])
     # independent mode has no state of two constraints
     apart = make_layout(corner_data(), "independent")
-    assert dependence(apart, initial_flat(apart, TRUTH, 1.0)).empty
+    assert len(dependence(apart, initial_flat(apart, TRUTH, 1.0)).state) == 0
 
 
 def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):

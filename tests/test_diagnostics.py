@@ -6,7 +6,7 @@ import pytest
 
 from cspace_bayes import build_problem
 from cspace_bayes.diagnostics import check
-from cspace_bayes.fit import fit
+from cspace_bayes.fitting import fit
 from tests.test_posterior import small_data
 
 

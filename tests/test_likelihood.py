@@ -11,13 +11,9 @@ import pytest
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.kcr import fisher_information, kcr_bound
-from cspace_bayes.likelihood import (
-    constraint_params,
-    likelihood_derivatives,
-    log_likelihood,
-    make_layout,
-)
+from cspace_bayes.likelihood import constraint_params, likelihood_derivatives, log_likelihood
 from cspace_bayes.posterior import _gradient_and_hessian, initial_flat
+from cspace_bayes.problem import make_layout
 from cspace_bayes.projection import project
 
 

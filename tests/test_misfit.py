@@ -13,11 +13,12 @@ from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import MisfitWarning
-from cspace_bayes.fit import fit, search_mode, starting_estimates
-from cspace_bayes.likelihood import log_likelihood, make_layout, squared_distances
+from cspace_bayes.fitting import fit, search_mode, starting_estimates
+from cspace_bayes.likelihood import log_likelihood, squared_distances
 from cspace_bayes.misfit import MISFIT_P, MISFIT_RATIO, private_features, state_fit, unexplained
 from cspace_bayes.models import MODELS
 from cspace_bayes.posterior import find_mode, initial_flat
+from cspace_bayes.problem import make_layout
 from cspace_bayes.task import Constraint, Feature
 from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
 
@@ -103,7 +104,7 @@ def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # mode search stops in a local mode with j 25 m away and state 66 misfit; the
     # best point of the grid, the rest held, is near the truth, and the second
     # search, j started there, reaches the mode that the truth leads to.
-    from cspace_bayes.fit import _grid_restart
+    from cspace_bayes.fitting import _grid_restart
 
     problem = three_data(0)
     layout = make_layout(problem)
@@ -113,7 +114,7 @@ def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     local = find_mode(layout, flat, 1.0)
     table = state_fit(layout, local.flat)
     assert list(table.state[table.misfit]) == ["66"]
-    assert table.mean_d2.iloc[2] > 100 * MISFIT_RATIO
+    assert table.mean_d2[2] > 100 * MISFIT_RATIO
     assert private_features(layout, table) == ([1], [])  # vertex j only: edge 10 is b-10's too
     moved = _grid_restart(layout, local.flat, [1], [], 1.0)
     np.testing.assert_array_equal(np.delete(moved, [2, 3]), np.delete(local.flat, [2, 3]))
@@ -132,14 +133,14 @@ def test_a_state_beyond_the_noise_by_chance_is_unexplained_and_its_features_sear
     problem = three_data(0)
     layout = make_layout(problem)
     table = state_fit(layout, initial_flat(layout, TRUTH, 1.0))
-    table["p_value"] = [0.5, 3e-5, 0.2]  # state 9 (b-8): beyond chance, not misfit
-    table["mean_d2"] = [1.0, 1.3, 1.0]
+    # state 9 (b-8): beyond chance, not misfit
+    table = table._replace(p_value=np.array([0.5, 3e-5, 0.2]), mean_d2=np.array([1.0, 1.3, 1.0]))
     np.testing.assert_array_equal(unexplained(table), [False, True, False])
     assert not table.misfit.any()
     assert private_features(layout, table) == ([], [])
     # b-8 is state 9's only constraint; its vertex b is b-10's too, its edge 8 its own.
     assert private_features(layout, table, unexplained(table)) == ([], [1])
-    table.loc[1, "p_value"] = MISFIT_P  # the test is strict
+    table.p_value[1] = MISFIT_P  # the test is strict
     assert not unexplained(table).any()
 
 
@@ -160,7 +161,7 @@ def test_a_local_mode_a_little_beyond_the_noise_is_searched_again(spindle_paths)
     )
     first = float(re.search(r"\(log posterior (-?[\d.]+)\)", found.message).group(1))
     assert found.log_posterior > first + 50  # measured: -4697.97 against -4795.57
-    assert float(table.set_index("state").loc["29", "mean_d2"]) < 1.1  # measured 0.90
+    assert float(table.mean_d2[list(table.state).index("29")]) < 1.1  # measured 0.90
     assert not unexplained(table).any()
     truth = sim.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
     best = find_mode(layout, initial_flat(layout, truth, 1.0), 1.0)
@@ -193,8 +194,8 @@ def test_a_good_fit_is_not_called_misfit(spindle_map):
     # Seed 0 of the simulated spindle: 16 states, 120 to 1596 samples each.
     _, result = spindle_map
     table = result.state_fit
-    assert len(table) == 16 and not table.misfit.any()
-    assert table.mean_d2.between(0.7, 1.3).all(), table
+    assert len(table.state) == 16 and not table.misfit.any()
+    assert np.all((table.mean_d2 > 0.7) & (table.mean_d2 < 1.3)), table
     assert "searched again" not in result.mode.message
 
 

@@ -13,10 +13,10 @@ from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import ModeNotFoundWarning, UndeterminedWarning
-from cspace_bayes.fit import fit
+from cspace_bayes.fitting import fit
 from cspace_bayes.kcr import kcr_bound
-from cspace_bayes.likelihood import make_layout
 from cspace_bayes.models import MODELS
+from cspace_bayes.problem import make_layout
 from cspace_bayes.store import save_results
 from cspace_bayes.task import Constraint, Feature, Task
 
@@ -282,7 +282,7 @@ def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
 def test_nuts_does_not_judge_determination_by_a_loose_blocks_spread(monkeypatch, loose):
     """The chains of a loose block do not cover its tube (cspace_bayes.sampling): draws
     that stay near the mode must not hide that the data leave b-8 to the prior."""
-    import cspace_bayes.fit as fit_module
+    import cspace_bayes.fitting as fit_module
     from cspace_bayes.likelihood import constraint_params
     from cspace_bayes.sampling import Samples
 

@@ -15,7 +15,7 @@ import pytest
 from cspace_bayes.cli import main
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import InputError
-from cspace_bayes.fit import fit
+from cspace_bayes.fitting import fit
 from cspace_bayes.report import STATUS_COLOUR, load_truth, report_html, write_report
 from cspace_bayes.store import Results, load_results, save_results
 from tests.test_diagnostics import with_tolerance

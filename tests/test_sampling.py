@@ -15,9 +15,10 @@ from numpyro.infer.gibbs import GIBBS_SITES_KWARG
 from numpyro.infer.util import log_density
 
 from cspace_bayes.diagnostics import _run_figures
-from cspace_bayes.fit import search_mode, starting_estimates
-from cspace_bayes.likelihood import constraint_params, make_layout
+from cspace_bayes.fitting import search_mode, starting_estimates
+from cspace_bayes.likelihood import constraint_params
 from cspace_bayes.posterior import initial_flat, log_posterior
+from cspace_bayes.problem import make_layout
 from cspace_bayes.sampling import (
     LOOSE_RATIO,
     Coordinates,

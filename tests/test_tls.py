@@ -4,10 +4,10 @@ import jax
 import numpy as np
 import pytest
 
-from cspace_bayes import build_problem, fit_tls
+from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.models import MODELS
-from cspace_bayes.tls import tls_params
+from cspace_bayes.tls import fit_tls, tls_params
 
 
 def noise_free(spindle):

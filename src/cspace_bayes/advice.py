@@ -167,7 +167,7 @@ def advise(result, constraints) -> dict[str, Advice]:
     dict
         Constraint name to its :class:`Advice` (``.text`` is the plain sentence).
     """
-    from cspace_bayes.likelihood import make_layout
+    from cspace_bayes.problem import make_layout
 
     constraints = list(constraints)
     if not constraints or result.mode is None:

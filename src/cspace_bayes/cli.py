@@ -16,7 +16,6 @@ problem and the fix, and exits with status 2; nothing is half-written.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import warnings
 from pathlib import Path
@@ -70,7 +69,7 @@ def _parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=10,
         help="NUTS trajectories stop at 2**depth leapfrog steps (default 10, numpyro's; "
-        "the block of loose features, if any, at most 5: see docs/model.md)",
+        "the block of loose features, if any, at most 7: see docs/model.md)",
     )
     fit.add_argument(
         "--chain-method",
@@ -172,7 +171,7 @@ def _simulate(args) -> int:
 def _fit(args) -> int:
     from cspace_bayes.data import load_demonstrations
     from cspace_bayes.errors import FitWarning
-    from cspace_bayes.fit import fit
+    from cspace_bayes.fitting import fit
     from cspace_bayes.outputs import check_folder_out, write_folder_atomically
     from cspace_bayes.problem import build_problem
     from cspace_bayes.report import write_report
@@ -206,8 +205,6 @@ def _fit(args) -> int:
             warnings.warn_explicit(
                 warning.message, warning.category, warning.filename, warning.lineno
             )
-    # The checks (and the advice) run once; saving and printing use the same table.
-    result = dataclasses.replace(result, flags=result.flag_table())
 
     def write(folder):
         write_results(result, folder)
@@ -216,7 +213,7 @@ def _fit(args) -> int:
 
     write_folder_atomically(args.out, "results", write, force=args.force, inputs=inputs)
     table = result.estimates()
-    flags = result.flag_table().set_index("constraint")["status"]
+    flags = result.flags.set_index("constraint")["status"]
     table["status"] = flags.reindex(table.index)
     with _pandas_print_options():
         print(f"{result.method} estimates of {len(table)} constraints ({len(demos)} samples):")

@@ -12,7 +12,7 @@ spindle it put vertex c on vertex d and edge 15 on edge 16 (c-15 and d-16, which
 share states 47 and 1, then one surface), with Hessian eigenvalues up to 4e17
 where a mode's largest are about 1e10; on seeds 12 and 16 a start at the truth
 reached modes that fit every state, with log posterior 1.0 lower and 12.1 higher
-than the stop (:func:`cspace_bayes.fit.search_mode` searches again from there).
+than the stop (:func:`cspace_bayes.fitting.search_mode` searches again from there).
 
 For each pair of constraints j, k of a state and each sample, let
 :math:`u_j = \Sigma^{1/2}\nabla_q\varphi_j / \lVert\Sigma^{1/2}\nabla_q\varphi_j\rVert`;
@@ -26,15 +26,17 @@ least 2.9e-2 at every mode.
 from __future__ import annotations
 
 import itertools
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-import pandas as pd
 
 from cspace_bayes.likelihood import Layout, state_gradients
+from cspace_bayes.misfit import take_rows, tuples
 
 __all__ = [
     "DEPENDENT_SINGULAR",
+    "Dependence",
     "dependence",
     "dependent_pairs",
     "dependent_text",
@@ -45,20 +47,38 @@ __all__ = [
 #: counts as one surface: about 0.8° between them.
 DEPENDENT_SINGULAR = 1e-2
 
-DEPENDENCE_COLUMNS = ("state", "constraints", "samples", "singular", "dependent")
+
+class Dependence(NamedTuple):
+    r"""How far apart the surfaces of each pair of constraints of a state are: one array
+    entry per pair of constraints of each group with two or more (none in
+    ``independent`` mode).
+
+    Attributes
+    ----------
+    state : numpy.ndarray of str
+    constraints : numpy.ndarray of tuple
+        The pair's indices.
+    samples : numpy.ndarray of int
+    singular : numpy.ndarray of float
+        The median over the samples of :math:`\sqrt{1 - |u_j^\top u_k|}`.
+    dependent : numpy.ndarray of bool
+        ``singular`` below :data:`DEPENDENT_SINGULAR`.
+    """
+
+    state: np.ndarray
+    constraints: np.ndarray
+    samples: np.ndarray
+    singular: np.ndarray
+    dependent: np.ndarray
+
+    def take(self, rows) -> Dependence:
+        """The rows that the boolean mask (or index array) ``rows`` selects."""
+        return take_rows(self, rows)
 
 
-def dependence(layout: Layout, flat) -> pd.DataFrame:
+def dependence(layout: Layout, flat) -> Dependence:
     r"""How far apart the C-surfaces of every pair of constraints of a state are at
-    its data.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per pair of constraints of each group of ``layout.groups`` with two
-        or more (none in ``independent`` mode): ``state``, ``constraints`` (the
-        pair's indices, a tuple), ``samples``, ``singular`` (the median over the
-        samples of :math:`\sqrt{1 - |u_j^\top u_k|}`) and ``dependent``.
+    its data (:class:`Dependence`).
     """
     scale = np.sqrt(np.asarray(layout.noise_var))
     rows = []
@@ -72,35 +92,40 @@ def dependence(layout: Layout, flat) -> pd.DataFrame:
             cos = np.abs(np.sum(units[j] * units[k], axis=1))
             singular = float(np.median(np.sqrt(np.maximum(1.0 - cos, 0.0))))
             rows.append(
-                {
-                    "state": group.label,
-                    "constraints": (j, k),
-                    "samples": len(group.q),
-                    "singular": singular,
-                    "dependent": singular < DEPENDENT_SINGULAR,
-                }
+                (group.label, (j, k), len(group.q), singular, singular < DEPENDENT_SINGULAR)
             )
-    return pd.DataFrame(rows, columns=list(DEPENDENCE_COLUMNS))
+    columns = list(zip(*rows, strict=True)) if rows else [()] * len(Dependence._fields)
+    return Dependence(
+        np.array(columns[0], dtype=object),
+        tuples(columns[1]),
+        np.array(columns[2], dtype=int),
+        np.array(columns[3], dtype=float),
+        np.array(columns[4], dtype=bool),
+    )
 
 
-def dependent_pairs(table: pd.DataFrame) -> list[tuple[int, int]]:
+def dependent_pairs(table: Dependence) -> list[tuple[int, int]]:
     """The dependent pairs of ``table`` (from :func:`dependence`), each once, in order."""
     return sorted(set(table.constraints[table.dependent]))
 
 
-def dependent_text(table: pd.DataFrame, constraints) -> list[str]:
+def dependent_text(table: Dependence, constraints) -> list[str]:
     """One phrase per dependent pair, e.g. ``"c-15 and d-16 (states 47, 1)"``."""
     out = []
     for pair in dependent_pairs(table):
         states = [
-            row.state for row in table.itertuples() if row.dependent and row.constraints == pair
+            state
+            for state, pair_, dependent in zip(
+                table.state, table.constraints, table.dependent, strict=True
+            )
+            if dependent and pair_ == pair
         ]
         names = " and ".join(constraints[k] for k in pair)
         out.append(f"{names} (state{'s' * (len(states) > 1)} {', '.join(states)})")
     return out
 
 
-def weaker_features(layout: Layout, table: pd.DataFrame) -> tuple[list[int], list[int]]:
+def weaker_features(layout: Layout, table: Dependence) -> tuple[list[int], list[int]]:
     """Vertices and edges (indices into ``layout.vertices`` / ``layout.edges``) that a
     restart moves to part each dependent pair of ``table``: those of the pair's
     constraint with fewer samples (the later one on a tie) that the other does not use.

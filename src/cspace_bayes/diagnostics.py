@@ -33,6 +33,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from cspace_bayes.advice import advise
 from cspace_bayes.dependence import dependent_text
 from cspace_bayes.misfit import misfit_text
 from cspace_bayes.results import FLAG_COLUMNS, FitResult
@@ -96,12 +97,13 @@ def _run_figures(result: FitResult) -> dict[str, list[str]]:
     return figures
 
 
-def _holding(table: pd.DataFrame | None, m: int) -> pd.DataFrame | None:
-    """The rows of a per-state table (``constraints`` a tuple per row) that hold
-    constraint ``m``; ``None`` if there is no table."""
+def _holding(table, m: int):
+    """The rows of a per-state table (:class:`~cspace_bayes.misfit.StateFit` or
+    :class:`~cspace_bayes.dependence.Dependence`) that hold constraint ``m``; ``None``
+    if there is no table."""
     if table is None:
         return None
-    return table[np.array([m in c for c in table.constraints], dtype=bool)]
+    return table.take(np.array([m in c for c in table.constraints], dtype=bool))
 
 
 def _misfits(result: FitResult, m: int) -> list[str]:
@@ -183,8 +185,6 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     table = pd.DataFrame(rows, columns=list(FLAG_COLUMNS))
     flagged = table.constraint[table.status == "needs_more_demonstration"]
     if advise_flagged and len(flagged):
-        from cspace_bayes.advice import advise
-
         advice = advise(result, flagged)
         table["advice"] = [advice[c].text if c in advice else "" for c in table.constraint]
     return table

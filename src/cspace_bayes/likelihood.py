@@ -34,19 +34,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cspace_bayes.problem import Problem
+from cspace_bayes.models import Feature
 from cspace_bayes.rows import jacobian_in_q, map_rows
-from cspace_bayes.task import Feature
 
 __all__ = [
     "Batch",
     "Group",
     "Layout",
+    "arrange",
     "constraint_params",
     "constraint_sd",
     "likelihood_derivatives",
     "log_likelihood",
-    "make_layout",
     "squared_distances",
     "state_gradients",
     "whitened_residuals",
@@ -162,46 +161,46 @@ class Layout:
         )
 
 
-def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Layout:
-    """Arrange ``problem`` for the likelihood, sharing features (``joint``) or not.
+def arrange(
+    constraints, models, vertices, edges, vertex_of, edge_of, groups, noise_sd, fast=True
+) -> Layout:
+    """A :class:`Layout` from plain parts: what the likelihood needs, and nothing else.
 
-    With ``fast`` (and every model having a linear form) the linear-form moments
-    are precomputed, which makes each evaluation a few small contractions; the
-    result is the same as the general path to rounding.
+    Parameters
+    ----------
+    constraints : tuple of str
+        The constraint names, in the order of the flat vector's constraints.
+    models : tuple of ConstraintModel
+        Each constraint's model.
+    vertices, edges : tuple of Feature
+        The distinct features; a vertex carries (c, d), an edge (b, alpha).
+    vertex_of, edge_of : sequence of int
+        Each constraint's vertex and edge, as indices into ``vertices`` / ``edges``.
+    groups : tuple of Group
+        The samples of each state (each constraint's data set in independent mode).
+    noise_sd : array_like, shape (4,)
+        The measurement noise sd of (y, z, theta, delta), theta in radians.
+    fast : bool
+        Precompute the linear-form moments where every model has a linear form,
+        which makes each evaluation a few small contractions (the same value as
+        the general path to rounding).
+
+    Returns
+    -------
+    Layout
     """
-    m = len(problem.constraints)
-    if mode == "joint":
-        features = problem.features
-        vertices = tuple(f for f in features if f.kind == "vertex")
-        edges = tuple(f for f in features if f.kind == "edge")
-        vertex_of = np.array([vertices.index(features[k]) for k in problem.vertex_index])
-        edge_of = np.array([edges.index(features[k]) for k in problem.edge_index])
-        groups = tuple(Group(problem.q[g.samples], g.constraints, g.label) for g in problem.groups)
-    elif mode == "independent":
-        specs = [problem.task.constraints[name] for name in problem.constraints]
-        vertices = tuple(
-            Feature(c.vertex.part, "vertex", f"{c.name}:{c.vertex.name}") for c in specs
-        )
-        edges = tuple(Feature(c.edge.part, "edge", f"{c.name}:{c.edge.name}") for c in specs)
-        vertex_of = edge_of = np.arange(m)
-        groups = tuple(
-            Group(problem.q[problem.data_set(k)], (k,), name)
-            for k, name in enumerate(problem.constraints)
-        )
-    else:
-        raise ValueError(f"mode must be 'joint' or 'independent', not {mode!r}")
-    noise_var = np.asarray(problem.noise_sd, dtype=np.float64) ** 2
+    noise_var = np.asarray(noise_sd, dtype=np.float64) ** 2
     batches = None
-    if fast and all(model.linear_form is not None for model in problem.models):
-        batches = _batches(groups, problem.models)
+    if fast and all(model.linear_form is not None for model in models):
+        batches = _batches(groups, models)
     return Layout(
-        constraints=problem.constraints,
-        models=problem.models,
-        vertices=vertices,
-        edges=edges,
+        constraints=tuple(constraints),
+        models=tuple(models),
+        vertices=tuple(vertices),
+        edges=tuple(edges),
         vertex_of=tuple(int(v) for v in vertex_of),
         edge_of=tuple(int(e) for e in edge_of),
-        groups=groups,
+        groups=tuple(groups),
         noise_var=noise_var,
         batches=batches,
     )

@@ -23,8 +23,9 @@ correlated, as a real tracker's is.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
-import pandas as pd
 from scipy.stats import chi2
 
 from cspace_bayes.likelihood import Layout, squared_distances
@@ -32,6 +33,7 @@ from cspace_bayes.likelihood import Layout, squared_distances
 __all__ = [
     "MISFIT_P",
     "MISFIT_RATIO",
+    "StateFit",
     "misfit_constraints",
     "misfit_text",
     "private_features",
@@ -42,48 +44,90 @@ __all__ = [
 MISFIT_RATIO = 2.0
 MISFIT_P = 1e-4
 
-STATE_FIT_COLUMNS = ("state", "constraints", "samples", "mean_d2", "p_value", "misfit")
 
+class StateFit(NamedTuple):
+    r"""How well an estimate explains each group's data: one array entry per group of
+    ``layout.groups`` (a state in ``joint`` mode, a constraint's data set in
+    ``independent`` mode).
 
-def state_fit(layout: Layout, flat) -> pd.DataFrame:
-    r"""How well the estimate ``flat`` explains every group's data.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per group of ``layout.groups`` (a state in ``joint`` mode, a
-        constraint's data set in ``independent`` mode): ``state`` (its label),
-        ``constraints`` (their indices, a tuple), ``samples``, ``mean_d2``
-        (:math:`\overline{D^2}`), ``p_value`` (the chi-squared upper tail of
-        :math:`\sum_i D_i^2` with :math:`nk` degrees of freedom) and ``misfit``.
+    Attributes
+    ----------
+    state : numpy.ndarray of str
+        The group's label.
+    constraints : numpy.ndarray of tuple
+        The indices of its constraints.
+    samples : numpy.ndarray of int
+    mean_d2 : numpy.ndarray of float
+        :math:`\overline{D^2}`, the mean squared Mahalanobis distance per constraint.
+    p_value : numpy.ndarray of float
+        The chi-squared upper tail of :math:`\sum_i D_i^2` with :math:`nk` degrees of
+        freedom.
+    misfit : numpy.ndarray of bool
     """
-    rows = []
+
+    state: np.ndarray
+    constraints: np.ndarray
+    samples: np.ndarray
+    mean_d2: np.ndarray
+    p_value: np.ndarray
+    misfit: np.ndarray
+
+    def take(self, rows) -> StateFit:
+        """The rows that the boolean mask (or index array) ``rows`` selects."""
+        return take_rows(self, rows)
+
+
+def take_rows(table, rows):
+    """The rows ``rows`` (a boolean mask or indices) of a NamedTuple of equal-length arrays."""
+    rows = np.asarray(rows)
+    return type(table)(*(np.asarray(column)[rows] for column in table))
+
+
+def tuples(values) -> np.ndarray:
+    """A 1-d object array of the tuples ``values`` (numpy would make a 2-d array of them)."""
+    out = np.empty(len(values), dtype=object)
+    out[:] = [tuple(v) for v in values]
+    return out
+
+
+def state_fit(layout: Layout, flat) -> StateFit:
+    r"""How well the estimate ``flat`` explains every group's data (:class:`StateFit`).
+
+    A group of :math:`n` samples of :math:`k` constraints is misfit when its mean
+    squared distance exceeds :data:`MISFIT_RATIO` and the chi-squared tail is below
+    :data:`MISFIT_P`.
+    """
+    columns = [[] for _ in StateFit._fields]
     for group, d2 in zip(layout.groups, squared_distances(layout, flat), strict=True):
         dof = d2.size * len(group.constraints)
         total = float(np.sum(d2))
         mean = total / dof if dof else np.nan
         p = float(chi2.sf(total, dof)) if dof else np.nan
-        rows.append(
-            {
-                "state": group.label,
-                "constraints": tuple(group.constraints),
-                "samples": d2.size,
-                "mean_d2": mean,
-                "p_value": p,
-                "misfit": bool(dof and mean > MISFIT_RATIO and p < MISFIT_P),
-            }
-        )
-    return pd.DataFrame(rows, columns=list(STATE_FIT_COLUMNS))
+        misfit = bool(dof and mean > MISFIT_RATIO and p < MISFIT_P)
+        row = (group.label, tuple(group.constraints), d2.size, mean, p, misfit)
+        for column, value in zip(columns, row, strict=True):
+            column.append(value)
+    state, constraints, samples, mean, p, misfit = columns
+    return StateFit(
+        np.array(state, dtype=object),
+        tuples(constraints),
+        np.array(samples, dtype=int),
+        np.array(mean, dtype=float),
+        np.array(p, dtype=float),
+        np.array(misfit, dtype=bool),
+    )
 
 
-def misfit_constraints(table: pd.DataFrame, states=None) -> list[int]:
+def misfit_constraints(table: StateFit, states=None) -> list[int]:
     """Indices of the constraints of every misfit state in ``table`` (from :func:`state_fit`),
     or of the states that the boolean mask ``states`` (one per row) marks."""
     states = table.misfit if states is None else states
-    return sorted({k for row in table[np.asarray(states, dtype=bool)].constraints for k in row})
+    return sorted(
+        {k for row in table.take(np.asarray(states, dtype=bool)).constraints for k in row}
+    )
 
 
-def unexplained(table: pd.DataFrame) -> np.ndarray:
+def unexplained(table: StateFit) -> np.ndarray:
     """The states (a boolean mask over the rows of ``table``, from :func:`state_fit`) whose
     distances chance alone would rarely give, :math:`p <` :data:`MISFIT_P`, however
     small the excess.
@@ -99,9 +143,7 @@ def unexplained(table: pd.DataFrame) -> np.ndarray:
     return np.asarray(table.p_value < MISFIT_P, dtype=bool)
 
 
-def private_features(
-    layout: Layout, table: pd.DataFrame, states=None
-) -> tuple[list[int], list[int]]:
+def private_features(layout: Layout, table: StateFit, states=None) -> tuple[list[int], list[int]]:
     """Vertices and edges (indices into ``layout.vertices`` / ``layout.edges``) that only
     constraints of misfit states use (or of the states that the boolean mask
     ``states`` marks): the ones that a restart may move without undoing what the
@@ -114,12 +156,13 @@ def private_features(
     return sorted(vertices), sorted(edges)
 
 
-def misfit_text(table: pd.DataFrame, constraints) -> list[str]:
+def misfit_text(table: StateFit, constraints) -> list[str]:
     """One phrase per misfit state, e.g. ``"state 66 (j-3): mean squared Mahalanobis
     distance 288 over 42 samples, where the task's noise gives 1"``; in ``independent``
     mode, whose groups are the constraints' data sets, ``"the data set of j-3: ..."``."""
     out = []
-    for row in table[table.misfit].itertuples():
+    for row in zip(*table.take(table.misfit), strict=True):
+        row = StateFit(*row)
         names = " ".join(constraints[k] for k in row.constraints)
         where = f"the data set of {names}" if row.state == names else f"state {row.state} ({names})"
         out.append(

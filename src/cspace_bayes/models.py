@@ -36,6 +36,7 @@ __all__ = [
     "MODELS",
     "PARAMETER_NAMES",
     "ConstraintModel",
+    "Feature",
     "LinearForm",
     "get_model",
     "register_model",
@@ -46,6 +47,17 @@ PARAMETER_NAMES = ("b", "c", "d", "e", "f")
 
 #: The order of the coordinates in every configuration ``q``.
 COORDINATE_NAMES = ("y", "z", "theta", "delta")
+
+
+class Feature(NamedTuple):
+    """A feature: ``part`` (body, head, environment), ``kind`` (vertex, edge) and ``name``."""
+
+    part: str
+    kind: str
+    name: str
+
+    def __str__(self) -> str:
+        return f"{self.part} {self.kind} {self.name!r}"
 
 
 class LinearForm(NamedTuple):

@@ -2,7 +2,7 @@
 
 :func:`build_problem` forms the paper's Ω* (the distinct constraints of the
 demonstration), the data set of each constraint (every sample whose state holds
-it), the features they share  and the samples of each contact state.
+it), the features they share and the samples of each contact state.
 Everything here is plain arrays of indices; the estimators work from it.
 """
 
@@ -14,10 +14,11 @@ import numpy as np
 
 from cspace_bayes.data import Demonstrations
 from cspace_bayes.errors import InputError
-from cspace_bayes.models import PARAMETER_NAMES, ConstraintModel
-from cspace_bayes.task import Feature, Task
+from cspace_bayes.likelihood import Group, Layout, arrange
+from cspace_bayes.models import PARAMETER_NAMES, ConstraintModel, Feature
+from cspace_bayes.task import Task
 
-__all__ = ["Problem", "StateGroup", "build_problem"]
+__all__ = ["Problem", "StateGroup", "build_problem", "make_layout"]
 
 
 @dataclass(frozen=True)
@@ -134,3 +135,50 @@ def build_problem(task: Task, demos: Demonstrations) -> Problem:
                 "samples with another state"
             )
     return problem
+
+
+def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Layout:
+    """Arrange ``problem`` for the likelihood (:func:`cspace_bayes.likelihood.arrange`),
+    sharing features between constraints (``joint``) or not (``independent``).
+
+    Examples
+    --------
+    >>> from cspace_bayes.simulate import example_problem
+    >>> layout = make_layout(example_problem())
+    >>> layout.constraints, [v.name for v in layout.vertices], [e.name for e in layout.edges]
+    (('b-10', 'b-8'), ['b'], ['10', '8'])
+    >>> len(make_layout(example_problem(), "independent").vertices)
+    2
+    """
+    m = len(problem.constraints)
+    if mode == "joint":
+        features = problem.features
+        vertices = tuple(f for f in features if f.kind == "vertex")
+        edges = tuple(f for f in features if f.kind == "edge")
+        vertex_of = [vertices.index(features[k]) for k in problem.vertex_index]
+        edge_of = [edges.index(features[k]) for k in problem.edge_index]
+        groups = tuple(Group(problem.q[g.samples], g.constraints, g.label) for g in problem.groups)
+    elif mode == "independent":
+        specs = [problem.task.constraints[name] for name in problem.constraints]
+        vertices = tuple(
+            Feature(c.vertex.part, "vertex", f"{c.name}:{c.vertex.name}") for c in specs
+        )
+        edges = tuple(Feature(c.edge.part, "edge", f"{c.name}:{c.edge.name}") for c in specs)
+        vertex_of = edge_of = range(m)
+        groups = tuple(
+            Group(problem.q[problem.data_set(k)], (k,), name)
+            for k, name in enumerate(problem.constraints)
+        )
+    else:
+        raise ValueError(f"mode must be 'joint' or 'independent', not {mode!r}")
+    return arrange(
+        problem.constraints,
+        problem.models,
+        vertices,
+        edges,
+        vertex_of,
+        edge_of,
+        groups,
+        problem.noise_sd,
+        fast=fast,
+    )

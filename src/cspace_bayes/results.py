@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -10,7 +11,14 @@ import pandas as pd
 from cspace_bayes.models import PARAMETER_NAMES
 from cspace_bayes.problem import Problem
 
-__all__ = ["FLAG_COLUMNS", "SUMMARY_COLUMNS", "FitResult"]
+__all__ = [
+    "FLAG_COLUMNS",
+    "STATUS_CODES",
+    "SUMMARY_COLUMNS",
+    "FitResult",
+    "FitStatus",
+    "fit_status",
+]
 
 SUMMARY_COLUMNS = (
     "constraint",
@@ -25,6 +33,54 @@ SUMMARY_COLUMNS = (
     "ess_tail",
 )
 FLAG_COLUMNS = ("constraint", "status", "reasons", "advice")
+
+STATUS_CODES = ("ok", "undetermined", "misfit", "dependent", "mode_not_found")
+"""The codes of :class:`FitStatus`, from the least to the most severe: the data leave
+some constraint to the prior; some state's data are not explained by the estimate;
+two constraints of a state became one surface; the search stopped before the mode."""
+
+
+class FitStatus(NamedTuple):
+    """How a fit ended, as a value (each issue is also warned of when it happens).
+
+    Attributes
+    ----------
+    code : str
+        One of :data:`STATUS_CODES`: ``"ok"``, or the most severe issue found.
+    message : str
+        What was found, every issue's sentence joined by `` | ``; empty when ``ok``.
+    codes : tuple of str
+        Every issue's code, in the order found.
+
+    Examples
+    --------
+    >>> fit_status([])
+    FitStatus(code='ok', message='', codes=())
+    >>> fit_status([("misfit", None, "state 9 is misfit")]).code
+    'misfit'
+    """
+
+    code: str
+    message: str
+    codes: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        """Whether the fit ended with no issue."""
+        return self.code == "ok"
+
+
+OK = FitStatus("ok", "", ())
+"""The status of a fit that ended with no issue."""
+
+
+def fit_status(issues) -> FitStatus:
+    """The :class:`FitStatus` of a list of ``(code, warning class, message)`` issues."""
+    codes = tuple(code for code, _, _ in issues)
+    if not codes:
+        return OK
+    worst = max(codes, key=STATUS_CODES.index)
+    return FitStatus(worst, " | ".join(message for _, _, message in issues), codes)
 
 
 @dataclass(frozen=True)
@@ -50,16 +106,19 @@ class FitResult:
     posterior : object or None
         The ArviZ DataTree of a sampled posterior.
     flags : pandas.DataFrame or None
-        The diagnostics table (``flags.csv``); ``None`` until checked.
+        The diagnostics table (``flags.csv``), computed once by :func:`cspace_bayes.fit`
+        (:func:`cspace_bayes.diagnostics.check`).
+    status : FitStatus
+        How the fit ended: a code and a message.
     mode : object or None
         For ``map`` and ``nuts``, the posterior mode found on the way
         (:class:`cspace_bayes.posterior.Mode`).
     layout_mode : str
         ``"joint"`` or ``"independent"``: how features were shared in the fit.
-    state_fit : pandas.DataFrame or None
+    state_fit : StateFit or None
         For ``map`` and ``nuts``, how well the mode explains each state's data
         (:func:`cspace_bayes.misfit.state_fit`).
-    dependence : pandas.DataFrame or None
+    dependence : Dependence or None
         For ``map`` and ``nuts``, whether the constraints of each state are distinct
         surfaces at its data, at the mode (:func:`cspace_bayes.dependence.dependence`).
     """
@@ -74,8 +133,9 @@ class FitResult:
     flags: pd.DataFrame | None = field(default=None)
     mode: object | None = None
     layout_mode: str = "joint"
-    state_fit: pd.DataFrame | None = None
-    dependence: pd.DataFrame | None = None
+    state_fit: object | None = None  # cspace_bayes.misfit.StateFit
+    dependence: object | None = None  # cspace_bayes.dependence.Dependence
+    status: FitStatus = OK
 
     @property
     def constraints(self) -> tuple[str, ...]:
@@ -105,11 +165,3 @@ class FitResult:
             index=pd.Index(self.constraints, name="constraint"),
             columns=list(PARAMETER_NAMES),
         )
-
-    def flag_table(self) -> pd.DataFrame:
-        """The diagnostics table (:func:`cspace_bayes.diagnostics.check`)."""
-        if self.flags is not None:
-            return self.flags
-        from cspace_bayes.diagnostics import check
-
-        return check(self)

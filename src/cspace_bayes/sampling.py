@@ -84,26 +84,18 @@ __all__ = [
 #: simulated spindle (seeds 0–3, 23, 84) the features of g-5, c-13 and c-15 give
 #: 1.6e3 to 1.5e9 and every other feature 1 to 5.8.
 LOOSE_RATIO = 100.0
-#: Tree depth of the loose block's NUTS (trajectories of at most 127 steps). Its chains
-#: mix slowly (the constraints are flagged by their sds), and the determined constraints
-#: that share states with them (b-10 with g-5, d-16 with c-15 on the simulated spindle)
-#: follow where they sit. On the spindle at the defaults, seeds 0–19 (docs/model.md): at
-#: depth 5 b-10's R-hat exceeded 1.01 in 3 seeds (up to 1.0185; 105 s per fit), at depth
-#: 7 no determined constraint's did in any (at most 1.0056; 145 s per fit), and the
-#: loose constraints' smallest bulk ESS (median over seeds) rose from 6–14 to 16–116
-#: of 4000 draws.
+#: Tree depth of the loose block's NUTS (trajectories of at most 2**7 - 1 = 127 steps).
+#: The loose chains mix slowly, and the determined constraints that share states with
+#: them follow where they sit; depth 7 is the smallest at which those stayed at
+#: R-hat <= 1.01 on the simulated spindle's seeds 0-19 (depth 5 did not), at 1.4 times
+#: the time (docs/lab/2026-12-model-record.md, "Anchored offsets").
 LOOSE_TREE_DEPTH = 7
-#: The acceptance rate that the step size of the main block is adapted to (numpyro's
-#: default is 0.8). The main block's conditional is close to Gaussian at the mode, but
-#: a couple of sds out its curvature rises (on the simulated spindle, seed 0, with the
-#: loose block held at the mode: the whitened Hessian's largest eigenvalue 15–40 at
-#: the divergent transitions, against 1 at the mode), and a leapfrog step longer than
-#: 2/√curvature diverges there. At 0.8 the adapted steps were 0.26–0.56 and that run
-#: had 37 divergent transitions in 2000; at 0.95, steps 0.18–0.34 and none, with 15–19
-#: steps per tree against 12–15. Blocked, 4 × (500 + 500), seeds 10–19: median 19.5
-#: divergent transitions per fit at 0.8, 1 at 0.95 (up to 22); at 0.98 the four seeds
-#: that kept some at 0.95 (10, 11, 12, 18) had none, in 3–4 % more time; over seeds 0–19
-#: at 0.98, none in any (docs/model.md).
+#: The acceptance rate that the main block's step size is adapted to (numpyro's default
+#: is 0.8). A couple of sds out from the mode the main block's curvature rises (15-40
+#: times its value at the mode, measured at divergent transitions), and a leapfrog step
+#: longer than 2/sqrt(curvature) diverges there: a high target gives the shorter steps
+#: that stay stable (0.8 left tens of divergences per fit, 0.98 none on the spindle's
+#: seeds 0-19; docs/lab/2026-12-model-record.md, "Sampling the loose features apart").
 TARGET_ACCEPT = 0.98
 #: The values of ``run_nuts``'s ``chain_method``.
 CHAIN_METHODS = ("parallel", "vectorized")
@@ -322,7 +314,7 @@ def loose_features(layout: Layout, coords: Coordinates, length_scale: float) -> 
     Indices into ``vertices + edges`` of the layout (vertices first). :func:`run_nuts`
     passes the plain coordinates (``coordinates(..., anchored=False)``): the anchored
     offsets straighten a tube near the mode, where the one-sd profile looks, but not
-    along its length, so in them a tube can pass for Gaussian (docs/model.md).
+    along its length, so in them a tube can pass for Gaussian (docs/lab/2026-12-model-record.md).
     """
     ratios = profile_ratios(layout, coords, length_scale)
     return tuple(int(f) for f in np.flatnonzero(ratios > LOOSE_RATIO))
@@ -515,7 +507,7 @@ def spread_chains(devices: int):
     On the CPU each host device has a thread of its own, so this uses as many cores.
     numpyro's own ``"parallel"`` (``jax.pmap``, one chain per device) was measured here
     (jax 0.12.1, numpyro 0.22) to grow the process's memory by about 250 kB per
-    leapfrog step and chain; this does not (docs/model.md, "Pipeline").
+    leapfrog step and chain; this does not (docs/lab/2026-12-model-record.md, "Pipeline").
     """
     mesh = Mesh(np.array(jax.devices()[:devices]), ("chain",))
 

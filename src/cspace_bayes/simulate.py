@@ -47,12 +47,17 @@ from cspace_bayes.surfaces import MAX_SLOTS, slot_residual
 from cspace_bayes.task import Constraint, Feature, Task
 
 __all__ = [
+    "SCENES",
     "SPINDLE_SCENE",
     "Scene",
     "Segment",
     "SimulatedTask",
     "TruePaths",
+    "example_problem",
+    "floor_wall_task",
     "measure",
+    "simulate",
+    "simulate_floor_wall",
     "simulate_spindle",
     "true_paths",
 ]
@@ -428,6 +433,104 @@ def measure(paths: TruePaths, seed: int, scene: Scene = SPINDLE_SCENE) -> Simula
     return SimulatedTask(spindle_task(scene), demonstrations, truth, paths.q)
 
 
+SCENES = ("spindle", "floor-wall")
+"""The scenes :func:`simulate` knows."""
+
+#: The floor-wall scene's two constraints (b, c, d, e, f): a body vertex (0.1, -0.011) on
+#: a floor at height 0.2, then the same vertex against a wall at y = -0.12.
+FLOOR_WALL_TRUTH = {
+    "b-10": (0.2, 0.1, -0.011, 0.0, 1.0),
+    "b-8": (-0.12, 0.1, -0.011, 1.0, 0.0),
+}
+
+
+def floor_wall_task(length_scale: float = 1.0) -> Task:
+    """The task of the floor-wall scene: one body vertex ``b`` on edges ``10`` and ``8``."""
+    model = MODELS["body_vertex_edge"]
+    vertex = Feature("body", "vertex", "b")
+    return Task(
+        name="floor-wall",
+        angle_unit="rad",
+        noise_sd=np.array(NOISE_SD),
+        tolerance_length=0.002,
+        tolerance_angle=math.radians(1.0),
+        constraints={
+            name: Constraint(name, model, vertex, Feature("environment", "edge", name[2:]))
+            for name in FLOOR_WALL_TRUTH
+        },
+        states={"2": (), "8": ("b-10",), "9": ("b-8",), "28": ("b-10", "b-8")},
+        length_scale=length_scale,
+    )
+
+
+def simulate_floor_wall(seed: int = 0, n: int = 150, noise: bool = True) -> SimulatedTask:
+    """A small scene for examples and tests: the vertex slides on the floor, then on the
+    wall, each after 12 approach samples from free space, with θ swept over −20°…35°
+    (every parameter is determined). ``n`` samples per contact; ``noise`` off gives the
+    true configurations as the measurements."""
+    rng = np.random.default_rng(seed)
+    model = MODELS["body_vertex_edge"]
+    theta = np.radians(np.linspace(-20, 35, n)) + 0.02 * np.sin(np.arange(n) / 7)
+
+    def solve(params, q, coordinate):  # φ is affine in y and z: one Newton step is exact
+        params = jnp.asarray(params)
+        phi = jax.vmap(model.phi, (0, None))(q, params)
+        slope = jax.vmap(jax.grad(model.phi), (0, None))(q, params)[:, coordinate]
+        q = q.copy()
+        q[:, coordinate] -= np.asarray(phi / slope)
+        return q
+
+    floor, wall = FLOOR_WALL_TRUTH["b-10"], FLOOR_WALL_TRUTH["b-8"]
+    zeros = np.zeros(n)
+    on_floor = solve(floor, np.column_stack([np.linspace(0, 0.1, n), zeros, theta, zeros]), 1)
+    on_wall = solve(wall, np.column_stack([zeros, np.linspace(0.3, 0.4, n), theta, zeros]), 0)
+    approach_floor = on_floor[:12] + np.array([0, 0.004, 0, 0])  # above the floor: φ > 0
+    approach_wall = on_wall[:12] + np.array([0.004, 0, 0, 0])
+    true_q = np.r_[approach_floor, on_floor, approach_wall, on_wall]
+    states = ["2"] * 12 + ["8"] * n + ["2"] * 12 + ["9"] * n
+    q = true_q + rng.normal(size=true_q.shape) * np.array(NOISE_SD) if noise else true_q.copy()
+    frame = pd.DataFrame({"demo": "D1", "t": np.arange(len(q)) / RATE_HZ, "state": states})
+    for k, c in enumerate(("y", "z", "theta", "delta")):
+        frame[c] = q[:, k]
+    truth = pd.DataFrame(
+        [(name, *params) for name, params in FLOOR_WALL_TRUTH.items()],
+        columns=["constraint", "b", "c", "d", "e", "f"],
+    )
+    return SimulatedTask(floor_wall_task(), frame, truth, true_q)
+
+
+def simulate(scene: str = "spindle", *, seed: int = 0) -> SimulatedTask:
+    """Simulate a named scene: its task, noisy demonstrations and ground truth.
+
+    Parameters
+    ----------
+    scene : {"spindle", "floor-wall"}
+        ``"spindle"`` is the paper's spindle insertion (:func:`simulate_spindle`);
+        ``"floor-wall"`` a small scene of two constraints (:func:`simulate_floor_wall`).
+    seed : int
+        Seed of the measurement noise.
+
+    Returns
+    -------
+    SimulatedTask
+        ``.task``, ``.demonstrations`` (a DataFrame of the data file's columns) and
+        ``.truth`` (``constraint, b, c, d, e, f``).
+
+    Examples
+    --------
+    >>> sim = simulate("spindle", seed=0)
+    >>> sorted(sim.task.constraints)[:3], len(sim.demonstrations) > 5000
+    (['b-10', 'b-8', 'c-13'], True)
+    """
+    if scene not in SCENES:
+        from cspace_bayes.errors import InputError
+
+        raise InputError(f"scene {scene!r} is unknown; use one of {', '.join(SCENES)}")
+    if scene == "floor-wall":
+        return simulate_floor_wall(seed=seed)
+    return simulate_spindle(seed=seed)
+
+
 def simulate_spindle(seed: int = 0, scene: Scene = SPINDLE_SCENE, demonstrations=None):
     """Simulate the six spindle-insertion demonstrations with measurement noise.
 
@@ -444,3 +547,20 @@ def simulate_spindle(seed: int = 0, scene: Scene = SPINDLE_SCENE, demonstrations
     SimulatedTask
     """
     return measure(true_paths(scene, demonstrations), seed, scene)
+
+
+def example_problem(seed: int = 0, noise: bool = True):
+    """The floor-wall scene (:func:`simulate_floor_wall`) as a fitting problem, for
+    examples: two constraints sharing one vertex, 324 samples.
+
+    Examples
+    --------
+    >>> problem = example_problem()
+    >>> problem.constraints, len(problem.q)
+    (('b-10', 'b-8'), 324)
+    """
+    from cspace_bayes.data import demonstrations_from_frame
+    from cspace_bayes.problem import build_problem
+
+    sim = simulate_floor_wall(seed=seed, noise=noise)
+    return build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))

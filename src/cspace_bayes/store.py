@@ -40,7 +40,12 @@ def write_results(result: FitResult, folder) -> None:
     :func:`save_results`)."""
     folder = Path(folder)
     result.summary().to_csv(folder / "summary.csv", index=False)
-    result.flag_table().to_csv(folder / "flags.csv", index=False)
+    if result.flags is None:
+        raise ValueError(
+            "the result has no flags table; results of cspace_bayes.fit have one, or set it "
+            "with dataclasses.replace(result, flags=cspace_bayes.check(result))"
+        )
+    result.flags.to_csv(folder / "flags.csv", index=False)
     (folder / "task.toml").write_text(task_to_toml(result.problem.task), encoding="utf-8")
     result.problem.demos.frame.to_csv(folder / "demonstrations.csv", index=False)
     if result.posterior is not None:
@@ -76,7 +81,7 @@ class Results(NamedTuple):
             task=result.problem.task,
             posterior=result.posterior,
             summary=result.summary(),
-            flags=result.flag_table(),
+            flags=result.flags,
             demonstrations=result.problem.demos,
         )
 

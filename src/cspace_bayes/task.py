@@ -17,23 +17,12 @@ from typing import NamedTuple
 import numpy as np
 
 from cspace_bayes.errors import InputError
-from cspace_bayes.models import COORDINATE_NAMES, MODELS, ConstraintModel
+from cspace_bayes.models import COORDINATE_NAMES, MODELS, ConstraintModel, Feature
 
 __all__ = ["Constraint", "Feature", "Task", "load_task", "task_to_toml"]
 
 #: Default prior length scale (metres) when ``[prior] length_scale`` is absent.
 DEFAULT_LENGTH_SCALE = 1.0
-
-
-class Feature(NamedTuple):
-    """A feature: ``part`` (body, head, environment), ``kind`` (vertex, edge) and ``name``."""
-
-    part: str
-    kind: str
-    name: str
-
-    def __str__(self) -> str:
-        return f"{self.part} {self.kind} {self.name!r}"
 
 
 class Constraint(NamedTuple):

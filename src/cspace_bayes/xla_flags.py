@@ -8,7 +8,7 @@ only on the jaxlib versions where they were measured.
 Measured here (jaxlib 0.12.1, 2 CPU cores, float64): XLA's YNNPACK library
 fusions of elementwise and reduction operations made the gradient of the
 likelihood of the simulated spindle task (6282 contact samples, 4 chains
-vectorised) 2.5-3 times slower than XLA's own loops (``docs/model.md``,
+vectorised) 2.5-3 times slower than XLA's own loops (``docs/lab/2026-12-model-record.md``,
 "Speed"). :func:`tune_cpu` keeps YNNPACK for matrix products only.
 """
 

@@ -10,6 +10,7 @@ then either the Laplace standard deviations (``map``) or NUTS from the mode
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import warnings
 from statistics import NormalDist
@@ -19,7 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.dependence import dependence, dependent_text, weaker_features
+from cspace_bayes.dependence import Dependence, dependence, dependent_text, weaker_features
+from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import (
     DependentWarning,
     InputError,
@@ -28,9 +30,10 @@ from cspace_bayes.errors import (
     UndeterminedWarning,
 )
 from cspace_bayes.fns import fns_params
-from cspace_bayes.likelihood import Layout, constraint_params, make_layout
+from cspace_bayes.likelihood import Layout, constraint_params
 from cspace_bayes.misfit import (
     MISFIT_P,
+    StateFit,
     misfit_text,
     private_features,
     state_fit,
@@ -45,8 +48,8 @@ from cspace_bayes.posterior import (
     laplace_cov,
     log_posterior,
 )
-from cspace_bayes.problem import Problem
-from cspace_bayes.results import FitResult
+from cspace_bayes.problem import Problem, make_layout
+from cspace_bayes.results import FitResult, fit_status
 from cspace_bayes.sampling import run_nuts
 from cspace_bayes.tls import fit_tls
 
@@ -97,9 +100,7 @@ def _grid_restart(layout: Layout, flat, vertices, edges, length_scale: float) ->
     return x
 
 
-def search_mode(
-    layout: Layout, start, length_scale: float
-) -> tuple[Mode, pd.DataFrame, pd.DataFrame]:
+def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, StateFit, Dependence]:
     """The posterior mode from ``start``, searched again where it leaves a state misfit
     or two constraints of a state one surface.
 
@@ -158,7 +159,7 @@ def search_mode(
     if misfit_v or misfit_e:
         if table.misfit.any():
             why.append(f"misfit {', '.join(table.state[table.misfit])}")
-        beyond = suspect & ~table.misfit.to_numpy()
+        beyond = suspect & ~table.misfit
         if beyond.any():
             why.append(f"beyond the noise, p < {MISFIT_P:.0e}: {', '.join(table.state[beyond])}")
     if weak_v or weak_e:
@@ -232,43 +233,50 @@ def fit(
     if mode not in MODES:
         raise InputError(f"mode {mode!r} is unknown; use one of {', '.join(MODES)}")
     if method == "tls":
-        return fit_tls(problem)
+        return _finish(fit_tls(problem), [])
     length_scale = problem.task.length_scale
     layout = make_layout(problem, mode)
     start = initial_flat(layout, starting_estimates(problem), length_scale)
     found, fitness, pairs = search_mode(layout, start, length_scale)
+    issues = []  # (status code, warning class, message), in the order they were found
     misfits = misfit_text(fitness, problem.constraints)
     if misfits:
-        warnings.warn(
-            f"the fit does not explain {'; '.join(misfits)}: a wrong contact label, "
-            "noise larger than the task's [noise], or a mode that the search could not leave; "
-            "see flags.csv",
-            MisfitWarning,
-            stacklevel=2,
+        issues.append(
+            (
+                "misfit",
+                MisfitWarning,
+                f"the fit does not explain {'; '.join(misfits)}: a wrong contact label, "
+                "noise larger than the task's [noise], or a mode that the search could not "
+                "leave; see flags.csv",
+            )
         )
     dependent = dependent_text(pairs, problem.constraints)
     if dependent:
-        warnings.warn(
-            f"at the mode found, {'; '.join(dependent)} are one C-surface at their data, "
-            "where the model's distance to a state's intersection fails, and a search "
-            "started again could not part them: do not trust those constraints' estimates; "
-            "check the states' contact labels, or demonstrate them over more configurations; "
-            "see flags.csv",
-            DependentWarning,
-            stacklevel=2,
+        issues.append(
+            (
+                "dependent",
+                DependentWarning,
+                f"at the mode found, {'; '.join(dependent)} are one C-surface at their data, "
+                "where the model's distance to a state's intersection fails, and a search "
+                "started again could not part them: do not trust those constraints' "
+                "estimates; check the states' contact labels, or demonstrate them over more "
+                "configurations; see flags.csv",
+            )
         )
     params = np.array(constraint_params(layout, found.flat))
     flips, rules = orient_all(problem, params)
     params[flips] = flip(params[flips])
     if method == "map":
         if not found.success:
-            warnings.warn(
-                f"the posterior mode was not found ({found.message}): the map estimate and "
-                "its Laplace sds are those of the point reached; a constraint along whose "
-                "valley the search crawled is usually one the flags mark, and --method nuts "
-                "does not depend on it",
-                ModeNotFoundWarning,
-                stacklevel=2,
+            issues.append(
+                (
+                    "mode_not_found",
+                    ModeNotFoundWarning,
+                    f"the posterior mode was not found ({found.message}): the map estimate and "
+                    "its Laplace sds are those of the point reached; a constraint along whose "
+                    "valley the search crawled is usually one the flags mark, and --method "
+                    "nuts does not depend on it",
+                )
             )
         cov, sd = laplace_cov(layout, found)
         # The Laplace approximation's 90 % interval: mean ± 1.645 sd.
@@ -284,21 +292,20 @@ def fit(
         )
         draws_ = laplace_draws(layout, found.flat, cov, seed=seed)
         draws_[:, :, flips] = flip(draws_[:, :, flips])
-        return _warn_undetermined(
-            FitResult(
-                method="map",
-                problem=problem,
-                params=params,
-                sd=sd,
-                orientation=rules,
-                stats=stats,
-                posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
-                mode=found,
-                layout_mode=mode,
-                state_fit=fitness,
-                dependence=pairs,
-            )
+        result = FitResult(
+            method="map",
+            problem=problem,
+            params=params,
+            sd=sd,
+            orientation=rules,
+            stats=stats,
+            posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
+            mode=found,
+            layout_mode=mode,
+            state_fit=fitness,
+            dependence=pairs,
         )
+        return _finish(result, issues + _undetermined_issue(result))
     samples = run_nuts(
         layout,
         found,
@@ -343,7 +350,9 @@ def fit(
         loose = [result.constraints.index(c) for c in samples.loose_constraints]
         check_sd = result.sd.copy()
         check_sd[loose] = np.maximum(check_sd[loose], laplace_cov(layout, found)[1][loose])
-    return _warn_undetermined(result, check_sd, samples.loose_constraints)
+    return _finish(
+        result, issues + _undetermined_issue(result, check_sd, samples.loose_constraints)
+    )
 
 
 #: A posterior sd of b, c or d above this share of the prior's, or of the normal
@@ -366,31 +375,38 @@ def undetermined(result: FitResult, sd: np.ndarray | None = None) -> list[str]:
     return [c for c, bad in zip(result.constraints, lengths | angles, strict=True) if bad]
 
 
-def _warn_undetermined(
+def _undetermined_issue(
     result: FitResult, sd: np.ndarray | None = None, loose: tuple[str, ...] = ()
-) -> FitResult:
-    """Warn of the constraints that :func:`undetermined` finds, judged by ``sd`` if given
-    (for nuts, the Laplace sds where larger for the ``loose`` constraints)."""
+) -> list[tuple]:
+    """The issue of the constraints that :func:`undetermined` finds, judged by ``sd`` if
+    given (for nuts, the Laplace sds where larger for the ``loose`` constraints)."""
     sd = result.sd if sd is None else sd
     names = undetermined(result, sd)
-    if names:
-        widest = 1e3 * sd[[result.constraints.index(n) for n in names], :3].max()
-        prior = 1e3 * result.problem.task.length_scale
-        apart = [n for n in names if n in loose]
-        note = (
-            f"; for {', '.join(apart)}, sampled apart by chains that do not cover the "
-            "posterior, the larger of the NUTS and Laplace sds"
-            if apart
-            else ""
-        )
-        warnings.warn(
-            f"the data do not determine {', '.join(names)}: the posterior is wide (sd of b, c, d "
-            f"up to {widest:.0f} mm against the prior's {prior:.0f} mm, or the normal's above "
-            f"{UNDETERMINED_ANGLE:g} rad{note}); see flags.csv and demonstrate more",
-            UndeterminedWarning,
-            stacklevel=3,
-        )
-    return result
+    if not names:
+        return []
+    widest = 1e3 * sd[[result.constraints.index(n) for n in names], :3].max()
+    prior = 1e3 * result.problem.task.length_scale
+    apart = [n for n in names if n in loose]
+    note = (
+        f"; for {', '.join(apart)}, sampled apart by chains that do not cover the "
+        "posterior, the larger of the NUTS and Laplace sds"
+        if apart
+        else ""
+    )
+    message = (
+        f"the data do not determine {', '.join(names)}: the posterior is wide (sd of b, c, d "
+        f"up to {widest:.0f} mm against the prior's {prior:.0f} mm, or the normal's above "
+        f"{UNDETERMINED_ANGLE:g} rad{note}); see flags.csv and demonstrate more"
+    )
+    return [("undetermined", UndeterminedWarning, message)]
+
+
+def _finish(result: FitResult, issues: list[tuple]) -> FitResult:
+    """``result`` with its flags (:func:`~cspace_bayes.diagnostics.check`, run once, here)
+    and its :class:`~cspace_bayes.results.FitStatus`; each issue is also warned of."""
+    for _, category, message in issues:
+        warnings.warn(message, category, stacklevel=3)
+    return dataclasses.replace(result, flags=check(result), status=fit_status(issues))
 
 
 #: Draws of the Laplace approximation that ``map`` stores as its posterior.

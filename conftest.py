@@ -1,0 +1,14 @@
+"""Marks for the docstring examples (pytest collects them from src with --doctest-modules).
+
+The examples that simulate the whole spindle task take tens of seconds, so they belong
+to the slow tier (``pytest -m "not slow"`` leaves them out)."""
+
+import pytest
+
+SLOW_DOCTESTS = {"cspace_bayes", "cspace_bayes.simulate.simulate"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if isinstance(item, pytest.DoctestItem) and item.name in SLOW_DOCTESTS:
+            item.add_marker(pytest.mark.slow)
