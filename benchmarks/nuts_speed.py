@@ -57,7 +57,8 @@ def main():
     from cspace_bayes.fitting import starting_estimates
     from cspace_bayes.posterior import find_mode, initial_flat
     from cspace_bayes.problem import make_layout
-    from cspace_bayes.sampling import _log_density_y, coordinates, run_nuts, whitening
+    from cspace_bayes.sampling import coordinates, run_nuts, whitening
+    from cspace_bayes.sampling.coordinates import log_density_y
     from cspace_bayes.simulate import simulate_spindle
 
     sim = simulate_spindle(seed=args.seed)
@@ -79,7 +80,7 @@ def main():
     white = whitening(coordinates(layout, mode), (np.arange(layout.size),), scale)
 
     def potential(z, layout, white):
-        return -_log_density_y(layout, white.y0 + white.chols[0] @ z, white.frame, scale)
+        return -log_density_y(layout, white.y0 + white.chols[0] @ z, white.frame, scale)
 
     one = jax.jit(jax.value_and_grad(potential))
     four = jax.jit(jax.vmap(jax.value_and_grad(potential), in_axes=(0, None, None)))

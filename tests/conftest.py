@@ -1,5 +1,14 @@
 """Shared fixtures: float64 JAX (set by importing the package) on two CPU devices, and one
-simulated task."""
+simulated task.
+
+The test workers (pytest-xdist, one per core) share the two costliest fixtures, the
+spindle's true paths and its map fit: the first worker to ask makes them and pickles
+them beside the workers' temporary folders, the other reads them back (a lock on a file
+orders the two). With ``-n 0`` they are made in-process.
+"""
+
+import fcntl
+import pickle
 
 import numpy as np
 import pytest
@@ -11,12 +20,27 @@ from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, add_xla_flag  # (the packa
 add_xla_flag(DEVICE_COUNT_FLAG, "2")
 
 
+def _shared(tmp_path_factory, worker_id, name, make):
+    """``make()``, made once per test run and shared by every xdist worker."""
+    if worker_id == "master":
+        return make()
+    root = tmp_path_factory.getbasetemp().parent
+    path = root / f"{name}.pickle"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            return pickle.loads(path.read_bytes())
+        value = make()
+        path.write_bytes(pickle.dumps(value))
+        return value
+
+
 @pytest.fixture(scope="session")
-def spindle_paths():
+def spindle_paths(tmp_path_factory, worker_id):
     """The simulated spindle's noise-free paths (about 8 s to make, so made once)."""
     from cspace_bayes.simulate import true_paths
 
-    return true_paths()
+    return _shared(tmp_path_factory, worker_id, "spindle_paths", true_paths)
 
 
 @pytest.fixture(scope="session")
@@ -33,7 +57,7 @@ def rng():
 
 
 @pytest.fixture(scope="session")
-def spindle_map(spindle):
+def spindle_map(spindle, tmp_path_factory, worker_id):
     """The simulated task's demonstrations and a map fit of them (joint mode).
 
     The fit warns, rightly, that the data do not determine g-5: its only data are
@@ -44,15 +68,16 @@ def spindle_map(spindle):
     from cspace_bayes.errors import UndeterminedWarning
     from cspace_bayes.fitting import fit
 
-    demos = demonstrations_from_frame(spindle.demonstrations, spindle.task)
-    with pytest.warns(UndeterminedWarning, match=r"do not determine g-5:"):
-        result = fit(build_problem(spindle.task, demos), "map")
-    return demos, result
+    def make():
+        demos = demonstrations_from_frame(spindle.demonstrations, spindle.task)
+        with pytest.warns(UndeterminedWarning, match=r"do not determine g-5:"):
+            result = fit(build_problem(spindle.task, demos), "map")
+        return demos, result
+
+    return _shared(tmp_path_factory, worker_id, "spindle_map", make)
 
 
 @pytest.fixture(scope="session")
 def spindle_flags(spindle_map):
-    """The checks and advice of the map fit (about 10 s with its compilations, so made once)."""
-    from cspace_bayes.diagnostics import check
-
-    return check(spindle_map[1])
+    """The checks and advice of the map fit (made once, by the fit itself)."""
+    return spindle_map[1].flags

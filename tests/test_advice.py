@@ -16,6 +16,7 @@ from cspace_bayes.posterior import initial_flat
 from cspace_bayes.problem import make_layout
 
 
+@pytest.mark.slow
 def test_flags_follow_the_accuracy_limit_and_flagged_ones_get_advice(
     spindle, spindle_map, spindle_flags
 ):
@@ -50,6 +51,7 @@ def test_flags_follow_the_accuracy_limit_and_flagged_ones_get_advice(
     assert "same vertex c" in flags.loc["c-13", "advice"]
 
 
+@pytest.mark.slow
 def test_following_the_advice_determines_the_constraint(spindle, spindle_map):
     demos, result = spindle_map
     # e-1 (head end face on the support corner) is flagged; its advice is a theta sweep.

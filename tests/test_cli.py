@@ -31,6 +31,7 @@ def tls_fit(simulated, out):
     ]
 
 
+@pytest.mark.slow
 def test_simulate_writes_task_data_and_truth(simulated):
     assert sorted(p.name for p in simulated.iterdir()) == [
         ".cspace-bayes",
@@ -44,6 +45,7 @@ def test_simulate_writes_task_data_and_truth(simulated):
     assert list(data.columns) == ["demo", "t", "state", "y", "z", "theta", "delta"]
 
 
+@pytest.mark.slow
 def test_fit_tls_writes_summary_and_flags(simulated, tmp_path, capsys):
     out = tmp_path / "R"
     args = [
@@ -71,6 +73,7 @@ def test_fit_tls_writes_summary_and_flags(simulated, tmp_path, capsys):
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "R2" / "summary.csv"), summary)
 
 
+@pytest.mark.slow
 def test_bad_input_exits_2_with_one_message_and_writes_nothing(simulated, tmp_path, capsys):
     data = pd.read_csv(simulated / "demonstrations.csv", dtype={"state": str})
     data.loc[17, "state"] = "999"
@@ -88,6 +91,7 @@ def test_bad_input_exits_2_with_one_message_and_writes_nothing(simulated, tmp_pa
     assert list(tmp_path.iterdir()) == [bad]  # no temporary folder left behind
 
 
+@pytest.mark.slow
 def test_existing_results_are_replaced_only_when_complete(simulated, tmp_path, monkeypatch):
     out = tmp_path / "R"
     assert main([*tls_fit(simulated, out), "--no-report"]) == 0
@@ -114,6 +118,7 @@ def test_existing_results_are_replaced_only_when_complete(simulated, tmp_path, m
     assert (out / "report.html").stat().st_mode & 0o777 == 0o666 & ~umask
 
 
+@pytest.mark.slow
 def test_console_script_runs(simulated, tmp_path):
     exe = shutil.which("cspace-bayes", path=str(__import__("pathlib").Path(sys.executable).parent))
     assert exe is not None
@@ -134,6 +139,7 @@ def test_console_script_runs(simulated, tmp_path):
     assert not np.any([p.name == "R" for p in tmp_path.iterdir()])
 
 
+@pytest.mark.slow
 def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
     out = tmp_path / "R"
     args = ["fit", str(simulated / "task.toml"), str(simulated / "demonstrations.csv")]
@@ -153,6 +159,7 @@ def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
         assert abs(b10.loc[p, "mean"] - truth.loc["b-10", p]) < 4 * b10.loc[p, "sd"]
 
 
+@pytest.mark.slow
 def test_fit_nuts_writes_a_posterior(tmp_path):
     from cspace_bayes.task import task_to_toml
     from tests.test_posterior import small_data

@@ -61,6 +61,7 @@ def test_fit_refuses_a_users_folder_and_keeps_every_file(project, tmp_path, caps
     assert sorted(p.name for p in tmp_path.iterdir()) == ["myproject"]
 
 
+@pytest.mark.slow
 def test_fit_force_replaces_a_users_folder(project, tmp_path, capsys):
     out = tmp_path / "myproject"
     out.mkdir()
@@ -116,6 +117,7 @@ def test_simulate_refuses_a_users_folder(tmp_path, capsys):
     assert [p.name for p in out.iterdir()] == ["notes.txt"]
 
 
+@pytest.mark.slow
 def test_denoise_refuses_a_users_file_and_never_overwrites_its_input(
     project, map_results, tmp_path, capsys
 ):
@@ -135,6 +137,7 @@ def test_denoise_refuses_a_users_file_and_never_overwrites_its_input(
     _one_error(capsys, "is a folder, not a file")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix", [".csv", ".parquet"])
 def test_denoise_replaces_its_own_table_and_force_a_users(
     project, map_results, tmp_path, capsys, suffix
@@ -154,6 +157,7 @@ def test_denoise_replaces_its_own_table_and_force_a_users(
     _one_error(capsys, "name a .csv or .parquet file")
 
 
+@pytest.mark.slow
 def test_report_refuses_a_users_file_and_the_results_files(map_results, tmp_path, capsys):
     out = tmp_path / "page.html"
     out.write_text("<html>my page</html>")
@@ -169,6 +173,7 @@ def test_report_refuses_a_users_file_and_the_results_files(map_results, tmp_path
     assert "my page" not in out.read_text()
 
 
+@pytest.mark.slow
 def test_report_writes_into_its_results_folder_and_again(map_results, capsys):
     assert main(["report", str(map_results)]) == 0
     assert main(["report", str(map_results)]) == 0  # its own report.html is replaced

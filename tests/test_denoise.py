@@ -32,6 +32,7 @@ def _true_residual(spindle, names):
     return true_residual(spindle.task, spindle.truth, names)
 
 
+@pytest.mark.slow
 def test_denoised_paths_are_closer_to_the_truth_in_the_constrained_directions(
     spindle, fitted, denoised, spindle_flags
 ):
@@ -59,6 +60,7 @@ def test_denoised_paths_are_closer_to_the_truth_in_the_constrained_directions(
         assert flagged & set(row["constraints"].split(", ")), row["state"]
 
 
+@pytest.mark.slow
 def test_free_space_passes_through_and_every_sample_is_kept(spindle, fitted, denoised):
     demos, _, _, _ = fitted
     table, den = denoised
@@ -76,6 +78,7 @@ def test_free_space_passes_through_and_every_sample_is_kept(spindle, fitted, den
     assert np.isfinite(table.filter(like="_denoised").to_numpy()).all()
 
 
+@pytest.mark.slow
 def test_mislabelled_samples_are_marked_and_the_rest_unaffected(spindle, fitted):
     demos, _, _, loaded = fitted
     names, draws = posterior_draws(loaded.posterior, 20)
@@ -96,6 +99,7 @@ def test_mislabelled_samples_are_marked_and_the_rest_unaffected(spindle, fitted)
     np.testing.assert_allclose(wrong.q[others], clean.q[others], rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_path_of_one_demonstration_per_draw(fitted, denoised):
     demos, _, _, _ = fitted
     _, den = denoised
@@ -110,6 +114,7 @@ def test_path_of_one_demonstration_per_draw(fitted, denoised):
         path_draws(demos, den, "D9")
 
 
+@pytest.mark.slow
 def test_a_state_outside_the_posterior_is_an_error(spindle, fitted):
     demos, _, _, loaded = fitted
     names, draws = posterior_draws(loaded.posterior, 5)
@@ -120,6 +125,7 @@ def test_a_state_outside_the_posterior_is_an_error(spindle, fitted):
         )
 
 
+@pytest.mark.slow
 def test_netcdf_alone_rebuilds_every_constraint(fitted):
     _, result, folder, _ = fitted
     with xr.open_dataset(folder / "posterior.nc", group="posterior", engine="h5netcdf") as post:
@@ -132,6 +138,7 @@ def test_netcdf_alone_rebuilds_every_constraint(fitted):
     np.testing.assert_allclose(mean, result.params[:, 0], rtol=0, atol=0.15 * result.sd[:, 0].max())
 
 
+@pytest.mark.slow
 def test_load_results_returns_task_posterior_and_tables(fitted):
     _, result, _, loaded = fitted
     assert loaded.task.constraints.keys() == result.problem.task.constraints.keys()
@@ -146,6 +153,7 @@ def test_load_results_of_an_incomplete_folder_says_what_is_missing(tmp_path):
         load_results(tmp_path)
 
 
+@pytest.mark.slow
 def test_cli_denoise_writes_the_table_and_reports_far_samples(spindle, fitted, tmp_path, capsys):
     _, _, folder, _ = fitted
     data = spindle.demonstrations.copy()
@@ -166,6 +174,7 @@ def test_cli_denoise_writes_the_table_and_reports_far_samples(spindle, fitted, t
     assert not (tmp_path / "clean.txt").exists()
 
 
+@pytest.mark.slow
 def test_cli_denoise_with_a_tls_fit_asks_for_a_posterior(spindle, fitted, tmp_path, capsys):
     _, _, folder, _ = fitted
     tls = tmp_path / "tls"
@@ -182,6 +191,7 @@ def test_cli_denoise_with_a_tls_fit_asks_for_a_posterior(spindle, fitted, tmp_pa
     assert not (tmp_path / "x.csv").exists()
 
 
+@pytest.mark.slow
 def test_a_sample_whose_surfaces_do_not_meet_is_failed_and_kept(spindle):
     names = tuple(spindle.truth.constraint)
     params = np.array(spindle.truth.set_index("constraint").loc[list(names)], dtype=float)

@@ -64,6 +64,7 @@ def on_the_floor(flat, tilt=1e-5):
     return x
 
 
+@pytest.mark.slow
 def test_a_state_whose_surfaces_cross_is_independent_and_one_surface_is_not():
     layout = make_layout(corner_data())
     truth = initial_flat(layout, TRUTH, 1.0)
@@ -100,6 +101,7 @@ def test_a_state_whose_surfaces_cross_is_independent_and_one_surface_is_not():
     assert len(dependence(apart, initial_flat(apart, TRUTH, 1.0)).state) == 0
 
 
+@pytest.mark.slow
 def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
     # As on seeds 12 and 16 of the simulated spindle (cspace_bayes.dependence): the
     # first search stops where two constraints of a state are one surface, with a
@@ -138,6 +140,7 @@ def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
     assert not dependence(layout, found.flat).dependent.any() and not table.misfit.any()
 
 
+@pytest.mark.slow
 def test_a_fit_whose_surfaces_stay_one_warns(monkeypatch):
     problem = corner_data(with_wall=False)
     layout = make_layout(problem)

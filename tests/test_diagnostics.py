@@ -32,6 +32,7 @@ def test_tolerance_tighter_than_the_sd_asks_for_more_demonstration():
     assert "mm > tolerance 0.5 mm" in flags.loc["b-10", "reasons"]
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::UserWarning")  # ArviZ warns on so few draws
 def test_too_few_draws_is_not_converged_with_its_figures():
     # Tolerances far above the sds, so that only the convergence checks can fail.

@@ -34,6 +34,7 @@ def truth(spindle, problem):
     return spindle.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["joint", "independent"])
 def test_layout_reproduces_every_constraint(problem, truth, mode):
     layout = make_layout(problem, mode)
@@ -44,6 +45,7 @@ def test_layout_reproduces_every_constraint(problem, truth, mode):
         assert layout.edge_of[0] == layout.edge_of[1]
 
 
+@pytest.mark.slow
 def test_noise_free_data_have_zero_misfit_at_the_truth(spindle, problem, truth):
     df = spindle.demonstrations.copy()
     df[["y", "z", "theta", "delta"]] = spindle.true_q
@@ -55,6 +57,7 @@ def test_noise_free_data_have_zero_misfit_at_the_truth(spindle, problem, truth):
     assert np.max(np.abs(grad)) < 1e-6
 
 
+@pytest.mark.slow
 def test_first_order_term_is_the_exact_mahalanobis_distance_to_the_intersection(
     spindle, problem, truth
 ):
@@ -81,6 +84,7 @@ def test_first_order_term_is_the_exact_mahalanobis_distance_to_the_intersection(
         np.testing.assert_allclose(-2 * np.asarray(term[:40]), exact, rtol=2e-2, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_misfit_is_chi_square_at_the_truth(problem, truth):
     """Each sample's −2 log p is χ² with k degrees of freedom: its mean is Σk."""
     layout = make_layout(problem, "joint")
@@ -92,6 +96,7 @@ def test_misfit_is_chi_square_at_the_truth(problem, truth):
     assert abs(total - dof) < 4 * math.sqrt(2 * dof)
 
 
+@pytest.mark.slow
 def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
     joint = make_layout(problem, "joint")
     independent = make_layout(problem, "independent")
@@ -116,6 +121,7 @@ def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
     np.testing.assert_allclose(info2, 2 * info1, rtol=1e-9, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(problem, truth):
     # I = Σ_i H_iᵀ (G_i Σ G_iᵀ)⁻¹ H_i written out per state with JAX's derivatives of φ,
     # against the Gram matrix of the held-covariance whitened residuals (both paths).
@@ -148,6 +154,7 @@ def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(problem, tr
         np.testing.assert_allclose(info, reference, rtol=1e-9, atol=1e-9 * np.abs(reference).max())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["joint", "independent"])
 def test_fast_path_equals_the_general_path(problem, mode, rng):
     fast, general = make_layout(problem, mode), make_layout(problem, mode, fast=False)
@@ -162,6 +169,7 @@ def test_fast_path_equals_the_general_path(problem, mode, rng):
     np.testing.assert_allclose(ga, gb, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(gb))))
 
 
+@pytest.mark.slow
 def test_the_blockwise_hessian_is_jaxs(problem, truth, rng):
     """The gradient and Hessian from each state's 5k × 5k blocks in β and the chain rule
     (``likelihood_derivatives``) against JAX's forward-over-reverse Hessian of the whole,

@@ -70,6 +70,7 @@ def three_data(seed, noise=True, mislabelled=0):
     return build_problem(task, demonstrations_from_frame(frame, task))
 
 
+@pytest.mark.slow
 def test_squared_distances_are_the_same_on_both_paths_and_sum_to_the_likelihood():
     problem = three_data(0)
     flat = initial_flat(make_layout(problem), TRUTH, 1.0)
@@ -99,6 +100,7 @@ def test_at_the_truth_every_state_fits_as_the_noise_says():
     assert state_fit(layout, initial_flat(layout, TRUTH, 1.0)).mean_d2.max() < 1e-20
 
 
+@pytest.mark.slow
 def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # From j 2.7 m off (what FNS gave j-3 on seed 84 of the simulated spindle) the
     # mode search stops in a local mode with j 25 m away and state 66 misfit; the
@@ -144,6 +146,7 @@ def test_a_state_beyond_the_noise_by_chance_is_unexplained_and_its_features_sear
     assert not unexplained(table).any()
 
 
+@pytest.mark.slow
 def test_a_local_mode_a_little_beyond_the_noise_is_searched_again(spindle_paths):
     """Seed 15 of the simulated spindle: the first search leaves g-5 0.3 m and 60° off
     with Laplace sds of 2.5 mm and its one state, 29, at a mean squared distance of 1.3
@@ -168,6 +171,7 @@ def test_a_local_mode_a_little_beyond_the_noise_is_searched_again(spindle_paths)
     assert abs(found.log_posterior - best.log_posterior) < 1e-6
 
 
+@pytest.mark.slow
 def test_a_wrong_contact_label_warns_and_flags_the_state():
     # 40 wall samples labelled as floor contact: no mode explains state 8, and the
     # compromise that vertex b makes leaves state 9 misfit too. Searched again, with
@@ -190,6 +194,7 @@ def test_a_wrong_contact_label_warns_and_flags_the_state():
         fit(problem, "map", mode="independent")
 
 
+@pytest.mark.slow
 def test_a_good_fit_is_not_called_misfit(spindle_map):
     # Seed 0 of the simulated spindle: 16 states, 120 to 1596 samples each.
     _, result = spindle_map

@@ -127,3 +127,39 @@ def test_body_models_ignore_delta_and_head_models_use_it(rng):
     for name, model in MODELS.items():
         dphi = jax.grad(model.phi)(q, params)[3]
         assert (abs(float(dphi)) > 0) == model.uses_head, name
+
+
+def _pose(theta, y, z):
+    """The 3 × 3 homogeneous transform of a rotation by theta, then a shift by (y, z)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s, y], [s, c, z], [0.0, 0.0, 1.0]])
+
+
+def _signed_distance(point, through, along):
+    """Signed distance of ``point`` from the line through ``through`` along ``along``,
+    positive to the left of ``along`` (the side of the normal (−along[1], along[0]))."""
+    normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+    return normal @ (point - through)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_phi_is_the_distance_built_from_the_frames_as_rigid_transforms(name, rng):
+    # Independent of the models' algebra: the head frame is the body frame composed with a
+    # shift of −δ along the body's x axis (a transform, not a formula), each feature is
+    # carried into the world by its part's transform, and the distance is measured there
+    # between a vertex and the line through two carried points of the edge.
+    model = MODELS[name]
+    for _ in range(20):
+        q, params = random_q(rng), random_params(rng)
+        b, c, d, e, f = params
+        y, z, theta, delta = q
+        body = _pose(theta, y, z)
+        frames = {"environment": np.eye(3), "body": body, "head": body @ _pose(0.0, -delta, 0.0)}
+        vertex = (frames[model.vertex_part] @ [c, d, 1.0])[:2]
+        to_world = frames[model.edge_part]
+        foot = b * np.array([e, f])  # the edge's point nearest its frame's origin
+        ahead = foot + np.array([f, -e])  # one unit along it, so the normal is on its left
+        p0, p1 = ((to_world @ [*point, 1.0])[:2] for point in (foot, ahead))
+        expected = _signed_distance(vertex, p0, p1 - p0)
+        got = float(model.phi(jnp.asarray(q), jnp.asarray(params)))
+        assert got == pytest.approx(expected, abs=1e-12), name

@@ -108,6 +108,7 @@ def test_laplace_covariance_of_an_indefinite_hessian_flips_its_negative_curvatur
     np.testing.assert_allclose(sd_saddle, sd, rtol=1e-8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["joint", "independent"])
 def test_map_is_near_the_truth_with_honest_laplace_sd(mode):
     problem = small_data(1)
@@ -123,6 +124,7 @@ def test_map_is_near_the_truth_with_honest_laplace_sd(mode):
         np.testing.assert_allclose(result.sd[:, :3], bound.sd[:, :3], rtol=0.1)
 
 
+@pytest.mark.slow
 def test_the_mode_is_found_along_the_valley_of_a_barely_determined_constraint(spindle_map):
     # On the simulated spindle Newton crawls along g-5's long curved valley (decrement
     # about 1e-2 after its 50 steps; where it stopped moved with rounding). The trust
@@ -196,6 +198,7 @@ def test_a_search_whose_steps_run_out_near_the_mode_counts_as_found(monkeypatch)
         assert not fit(problem, "map").mode.success
 
 
+@pytest.mark.slow
 def test_nuts_posterior_is_an_arviz_datatree(tmp_path):
     problem = small_data(2)
     result = fit(problem, "nuts", chains=2, draws=300, warmup=300, seed=5)
@@ -252,6 +255,7 @@ def degenerate_data(seed=0, n=150):
     return build_problem(task, demonstrations_from_frame(frame, task))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["map", "nuts"])
 def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
     problem = degenerate_data()

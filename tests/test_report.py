@@ -2,6 +2,7 @@
 
 import dataclasses
 import html
+import os
 import re
 import shutil
 import subprocess
@@ -37,6 +38,7 @@ def spindle_report(spindle, spindle_map, spindle_flags):
     return result, report_html(Results.from_fit(result), result.problem, truth)
 
 
+@pytest.mark.slow
 def test_report_has_table_one_with_truth_flags_advice_and_figures(spindle_report, spindle):
     result, page = spindle_report
     flags = result.flags.set_index("constraint")
@@ -73,6 +75,7 @@ def test_report_has_table_one_with_truth_flags_advice_and_figures(spindle_report
         assert len(IMG.findall(section)) == expected, name
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::UserWarning")  # ArviZ warns on so few draws
 def test_a_fit_that_did_not_converge_gets_rank_and_trace_plots(tmp_path):
     problem = with_tolerance(small_data(4), 0.2, angle=0.5)
@@ -88,9 +91,13 @@ def test_a_fit_that_did_not_converge_gets_rank_and_trace_plots(tmp_path):
     assert "ess(" in page  # the failing figures are in the reasons
 
 
+@pytest.mark.slow
 def test_report_renders_in_headless_chromium(spindle_report, tmp_path):
     if shutil.which("chromium") is None and shutil.which("chromium-browser") is None:
-        pytest.skip("Chromium is not installed (./setup.sh --test installs it where apt-get can)")
+        message = "Chromium is not installed (./setup.sh --test installs it where apt-get can)"
+        if os.environ.get("CI"):
+            pytest.fail(f"{message}; CI must render the report")
+        pytest.skip(message)
     from PIL import Image
 
     _, page = spindle_report
@@ -117,6 +124,7 @@ def test_report_renders_in_headless_chromium(spindle_report, tmp_path):
     assert pixels.std() > 20
 
 
+@pytest.mark.slow
 def test_cli_report_of_a_tls_fit_with_truth(spindle, tmp_path, capsys):
     from cspace_bayes.task import task_to_toml
 
@@ -166,6 +174,7 @@ def test_cli_report_errors_exit_2_with_one_line(tmp_path, capsys):
     assert "no such results folder" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_write_report_replaces_its_own_file_whole_and_a_users_only_by_force(tmp_path):
     result = fit(small_data(3), "tls")
     results = Results.from_fit(result)

@@ -9,6 +9,7 @@ from cspace_bayes.models import get_model
 from cspace_bayes.rows import _mapped, gradient_in_q, jacobian_in_q, map_rows, padded_size
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [0, 1, 63, 64, 65, 300])
 def test_map_rows_equals_vmap(n, rng):
     model = get_model("head_edge_vertex")

@@ -22,13 +22,6 @@ from cspace_bayes.problem import make_layout
 from cspace_bayes.sampling import (
     LOOSE_RATIO,
     Coordinates,
-    _blocked_log_density,
-    _ConditionalNUTS,
-    _flat_from_y,
-    _inverse_root,
-    _log_density_y,
-    _split,
-    _y,
     chain_devices,
     coordinates,
     feature_names,
@@ -40,6 +33,10 @@ from cspace_bayes.sampling import (
     whitened_model,
     whitening,
 )
+from cspace_bayes.sampling.blocks import split_blocks
+from cspace_bayes.sampling.coordinates import flat_from_y, log_density_y
+from cspace_bayes.sampling.kernels import ConditionalNUTS, blocked_log_density
+from cspace_bayes.sampling.whitening import inverse_root, y_from_z
 from tests.test_misfit import three_data
 from tests.test_posterior import degenerate_data, small_data
 
@@ -51,6 +48,7 @@ def mode_of(problem, mode="joint"):
     return layout, search_mode(layout, start, scale)[0]
 
 
+@pytest.mark.slow
 def test_the_sampler_coordinates_hessian_is_the_one_jax_computes_in_them():
     """The chain rule from the mode's flat Hessian (no second compiled Hessian) against
     ``jax.hessian`` of −log p(y) at the mode, on data whose constraints share features."""
@@ -58,7 +56,7 @@ def test_the_sampler_coordinates_hessian_is_the_one_jax_computes_in_them():
     layout, found = mode_of(problem)
     coords = coordinates(layout, found)
     frame = coords.frame
-    direct = jax.hessian(lambda y: -_log_density_y(layout, y, frame, 1.0))(jnp.asarray(coords.y0))
+    direct = jax.hessian(lambda y: -log_density_y(layout, y, frame, 1.0))(jnp.asarray(coords.y0))
     direct = np.asarray(direct)
     scale = np.abs(direct).max()
     np.testing.assert_allclose(coords.hessian, direct, rtol=1e-9, atol=1e-12 * scale)
@@ -67,6 +65,7 @@ def test_the_sampler_coordinates_hessian_is_the_one_jax_computes_in_them():
     np.testing.assert_array_equal(coords.y0[: 2 * nv], found.flat[: 2 * nv])
 
 
+@pytest.mark.slow
 def test_a_tube_is_loose_and_the_anchored_offset_takes_it_out():
     """The wall (b-8) is touched at one configuration. With its offset b as the
     coordinate, its posterior is a thin tube bounded by the prior that turns as the
@@ -108,16 +107,16 @@ def test_an_edges_coordinate_is_its_anchors_offset_and_the_map_keeps_volume(rng)
         q = np.concatenate([g.q for g in layout.groups if k in g.constraints])
         np.testing.assert_allclose(frame.anchor_q[e], q.mean(axis=0), rtol=1e-12)
     y = jnp.asarray(coords.y0 + 0.05 * rng.normal(size=layout.size))
-    flat = _flat_from_y(layout, y, frame)
+    flat = flat_from_y(layout, y, frame)
     params = constraint_params(layout, flat)
     for e, k in enumerate(frame.anchor_of):
         phi = layout.models[k].phi(frame.anchor_q[e], params[k])
         np.testing.assert_allclose(phi, -y[2 * nv + 2 * e], rtol=1e-12, atol=1e-15)
     plain = coordinates(layout, found, anchored=False).frame
     y_plain = y.at[2 * nv :: 2].set(flat[2 * nv :: 2])
-    np.testing.assert_allclose(_flat_from_y(layout, y_plain, plain), flat, rtol=1e-13)
+    np.testing.assert_allclose(flat_from_y(layout, y_plain, plain), flat, rtol=1e-13)
     angles = np.arange(2 * nv + 1, layout.size, 2)
-    jac = jax.jacfwd(lambda y: _flat_from_y(layout, y, frame).at[angles].set(y[angles]))(y)
+    jac = jax.jacfwd(lambda y: flat_from_y(layout, y, frame).at[angles].set(y[angles]))(y)
     np.testing.assert_allclose(np.linalg.det(np.asarray(jac)), 1.0, rtol=1e-12)
 
 
@@ -133,18 +132,19 @@ def test_a_constraint_moves_with_the_vertex_that_anchors_its_edge():
     vertex_b = feature_names(layout).index("vertex b")
     moved = moving_constraints(layout, coords.frame, (vertex_b,))
     assert sorted(names[k] for k in moved) == ["b-10", "b-8", "j-10"]
-    assert _split(layout, coords.frame, (vertex_b,))[2] == moved  # the split uses them
+    assert split_blocks(layout, coords.frame, (vertex_b,))[2] == moved  # the split uses them
     plain = coordinates(layout, found, anchored=False)
     held = moving_constraints(layout, plain.frame, (vertex_b,))
     assert sorted(names[k] for k in held) == ["b-10", "b-8"]
     y = jnp.asarray(coords.y0)
-    params = constraint_params(layout, _flat_from_y(layout, y, coords.frame))
+    params = constraint_params(layout, flat_from_y(layout, y, coords.frame))
     shifted = y.at[2 * vertex_b].add(0.01)
-    after = constraint_params(layout, _flat_from_y(layout, shifted, coords.frame))
+    after = constraint_params(layout, flat_from_y(layout, shifted, coords.frame))
     j10 = names.index("j-10")
     assert abs(float(after[j10, 0] - params[j10, 0])) > 1e-4  # its b moved
 
 
+@pytest.mark.slow
 def test_where_the_laplace_approximation_holds_the_ratios_are_near_one():
     problem = small_data(2)
     layout, found = mode_of(problem)
@@ -154,6 +154,7 @@ def test_where_the_laplace_approximation_holds_the_ratios_are_near_one():
     assert loose_features(layout, coords, 1.0) == ()
 
 
+@pytest.mark.slow
 def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
     """Two blocks (vertex j loose): the density summed over the two layouts is the whole
     density, in value and gradient; the loose kernel's conditional differs from it by a
@@ -161,33 +162,34 @@ def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
     problem = three_data(1)
     layout, found = mode_of(problem)
     coords = coordinates(layout, found)
-    blocks, layouts, uses = _split(layout, coords.frame, (1,))
+    blocks, layouts, uses = split_blocks(layout, coords.frame, (1,))
     assert [layout.constraints[k] for k in uses] == ["j-10"]
     assert [g.label for g in layouts[1].groups] == ["66"]  # the groups of j-10's states
     white = whitening(coords, blocks, 1.0)
     zs = [jnp.asarray(0.5 * rng.normal(size=len(i))) for i in blocks]
-    y = _y(white, zs)
-    whole = _log_density_y(layout, y, white.frame, 1.0)
-    split = _blocked_log_density(layouts, white, zs, 1.0)
+    y = y_from_z(white, zs)
+    whole = log_density_y(layout, y, white.frame, 1.0)
+    split = blocked_log_density(layouts, white, zs, 1.0)
     np.testing.assert_allclose(split, whole, rtol=1e-12)
-    grad_y = jax.grad(_log_density_y, argnums=1)(layout, y, white.frame, 1.0)
-    grads = jax.grad(_blocked_log_density, argnums=2)(layouts, white, zs, 1.0)
+    grad_y = jax.grad(log_density_y, argnums=1)(layout, y, white.frame, 1.0)
+    grads = jax.grad(blocked_log_density, argnums=2)(layouts, white, zs, 1.0)
     for index, chol, grad in zip(white.blocks, white.chols, grads, strict=True):
         np.testing.assert_allclose(grad, chol.T @ grad_y[index], rtol=1e-9, atol=1e-9)
     # The loose kernel's conditional: the whole density less a term that the loose block
     # does not move (the likelihood of the states without j-10), with its gradient.
-    gap = whole - _blocked_log_density(layouts, white, zs, 1.0, conditional=True)
+    gap = whole - blocked_log_density(layouts, white, zs, 1.0, conditional=True)
     assert abs(gap) > 1.0  # the left-out term is there to leave out
     moved = [zs[0], zs[1] + jnp.asarray(rng.normal(size=len(blocks[1])))]
-    moved_whole = _blocked_log_density(layouts, white, moved, 1.0)
-    moved_gap = moved_whole - _blocked_log_density(layouts, white, moved, 1.0, conditional=True)
+    moved_whole = blocked_log_density(layouts, white, moved, 1.0)
+    moved_gap = moved_whole - blocked_log_density(layouts, white, moved, 1.0, conditional=True)
     assert moved_whole != whole
     np.testing.assert_allclose(moved_gap, gap, rtol=1e-12)
-    loose_grad = jax.grad(_blocked_log_density, argnums=2)(layouts, white, moved, 1.0, True)[1]
-    whole_grad = jax.grad(_blocked_log_density, argnums=2)(layouts, white, moved, 1.0)[1]
+    loose_grad = jax.grad(blocked_log_density, argnums=2)(layouts, white, moved, 1.0, True)[1]
+    whole_grad = jax.grad(blocked_log_density, argnums=2)(layouts, white, moved, 1.0)[1]
     np.testing.assert_allclose(loose_grad, whole_grad, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chain_method", ["parallel", "vectorized"])
 def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch, chain_method):
     """Without data the posterior is the prior: every length N(0, 1) (L = 1 m) and every
@@ -235,12 +237,13 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     np.testing.assert_allclose(one.params[..., :3].std(axis=(0, 1)), 1.0, rtol=0.15)
 
 
+@pytest.mark.slow
 def test_the_loose_blocks_trees_are_capped_at_their_own_depth(monkeypatch):
     """The loose block's NUTS stops its trees at ``LOOSE_TREE_DEPTH`` (here set to 1: one
     leapfrog step), the main block's at ``max_tree_depth``."""
-    import cspace_bayes.sampling as sampling
+    import cspace_bayes.sampling.kernels as kernels
 
-    monkeypatch.setattr(sampling, "LOOSE_TREE_DEPTH", 1)
+    monkeypatch.setattr(kernels, "LOOSE_TREE_DEPTH", 1)
     problem = small_data(2)
     layout, found = mode_of(problem)
     settings = {"seed": 1, "chains": 2, "draws": 40, "warmup": 40}
@@ -256,10 +259,10 @@ def test_the_loose_block_runs_on_its_conditional_in_numpyros_gibbs(rng):
     problem = three_data(1)
     layout, found = mode_of(problem)
     coords = coordinates(layout, found)
-    blocks, layouts, _ = _split(layout, coords.frame, (1,))  # vertex j loose
+    blocks, layouts, _ = split_blocks(layout, coords.frame, (1,))  # vertex j loose
     white = whitening(coords, blocks, 1.0)
     conditional = functools.partial(whitened_model, conditional=True)
-    loose = _ConditionalNUTS(whitened_model, conditional, max_tree_depth=3)
+    loose = ConditionalNUTS(whitened_model, conditional, max_tree_depth=3)
     assert loose.model is whitened_model  # what Gibbs requires of its blocks
     gibbs = Gibbs([(NUTS(whitened_model), ["z"]), (loose, ["z_loose"])])
     (main_kernel, _), (loose_kernel, _) = gibbs.blocks
@@ -267,9 +270,9 @@ def test_the_loose_block_runs_on_its_conditional_in_numpyros_gibbs(rng):
     args = (layouts, white, 1.0)
     given_main = {GIBBS_SITES_KWARG: {"z": zs[0]}}
     value, _ = log_density(loose_kernel.model, args, given_main, {"z_loose": zs[1]})
-    expected = _blocked_log_density(layouts, white, zs, 1.0, conditional=True)
+    expected = blocked_log_density(layouts, white, zs, 1.0, conditional=True)
     np.testing.assert_allclose(value, expected, rtol=1e-12)
-    whole = _blocked_log_density(layouts, white, zs, 1.0)
+    whole = blocked_log_density(layouts, white, zs, 1.0)
     assert abs(value - whole) > 1.0
     given_loose = {GIBBS_SITES_KWARG: {"z_loose": zs[1]}}
     value, _ = log_density(main_kernel.model, args, given_loose, {"z": zs[0]})
@@ -282,6 +285,7 @@ def test_chains_are_spread_over_as_many_devices_as_share_them_evenly():
     assert chain_devices(4, 8) == 4 and chain_devices(6, 4) == 3 and chain_devices(4, 1) == 1
 
 
+@pytest.mark.slow
 def test_spread_chains_give_each_chain_what_vmap_gives_it():
     """The chain method keeps each chain's key, start and results in its place: a loop of
     random steps per chain, as numpyro's collection loop is, equal to ``jax.vmap``'s."""
@@ -343,7 +347,7 @@ def test_the_whitening_survives_a_saddle_and_a_huge_spread_of_curvatures(rng):
     for largest in (1e12, 5e17):
         curvatures = np.array([-3e5, 1e-3, 8.0, largest])
         hessian = (vectors * curvatures) @ vectors.T
-        root = _inverse_root(hessian, 1.0)
+        root = inverse_root(hessian, 1.0)
         assert np.isfinite(root).all()
         cov = root @ root.T
         assert np.linalg.eigvalsh(cov).min() > 0
@@ -356,5 +360,5 @@ def test_the_whitening_survives_a_saddle_and_a_huge_spread_of_curvatures(rng):
     curvatures = np.array([-3e5, 1e-3, 8.0, 1e12])
     hessian = (vectors * curvatures) @ vectors.T
     expected = (vectors / np.maximum(np.abs(curvatures), 1.0)) @ vectors.T
-    root = _inverse_root(hessian, 1.0)
+    root = inverse_root(hessian, 1.0)
     np.testing.assert_allclose(root @ root.T, expected, rtol=1e-4, atol=1e-5)

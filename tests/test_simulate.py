@@ -3,11 +3,13 @@
 import jax
 import numpy as np
 import pandas as pd
+import pytest
 
 from cspace_bayes.models import MODELS
-from cspace_bayes.simulate import RATE_HZ, SPINDLE_SCENE, simulate_spindle
+from cspace_bayes.simulate import RATE_HZ, simulate_spindle
 
 
+@pytest.mark.slow
 def test_true_configurations_lie_on_every_surface_of_their_state(spindle):
     state = spindle.demonstrations["state"].to_numpy()
     truth = spindle.truth.set_index("constraint")
@@ -19,6 +21,7 @@ def test_true_configurations_lie_on_every_surface_of_their_state(spindle):
             assert np.max(np.abs(phi)) < 1e-9, (label, name)
 
 
+@pytest.mark.slow
 def test_scene_structure(spindle):
     task = spindle.task
     assert len(task.constraints) >= 9
@@ -41,6 +44,7 @@ def _range_deg(spindle, states):
     return np.degrees(np.ptp(rows[:, 2]))
 
 
+@pytest.mark.slow
 def test_coverage_patterns_of_the_paper(spindle):
     df = spindle.demonstrations
     holds = {
@@ -63,6 +67,7 @@ def test_coverage_patterns_of_the_paper(spindle):
     assert e1[:, 3].min() > -1e-4
 
 
+@pytest.mark.slow
 def test_noise_is_polhemus_like_and_seeded(spindle):
     residual = spindle.demonstrations[["y", "z", "theta", "delta"]].to_numpy() - spindle.true_q
     np.testing.assert_allclose(
@@ -75,9 +80,26 @@ def test_noise_is_polhemus_like_and_seeded(spindle):
     np.testing.assert_array_equal(other.true_q, spindle.true_q)
 
 
-def test_truth_table_matches_scene(spindle):
+@pytest.mark.slow
+def test_truth_table_matches_the_documented_geometry(spindle):
+    # The geometry table of docs/simulator.md, written out by hand (not from the scene).
+    angle = np.radians(-120)
+    ramp = (np.cos(angle), np.sin(angle))
+    expected = {
+        "h-3": (0.30, 0.50, -0.011, 0, 1),
+        "j-3": (0.30, 0.44, -0.011, 0, 1),
+        "b-10": (0.20, 0.0, -0.011, 0, 1),
+        "b-8": (-0.12, 0.0, -0.011, 1, 0),
+        "g-5": (0.011, 0.05, 0.245, 0, 1),
+        "c-13": (0.52 * ramp[0] + 0.26 * ramp[1], 0.586, 0.011, *ramp),
+        "d-14": (-0.50, 0.586, -0.011, -1, 0),
+        "d-16": (0.21, 0.586, -0.011, 0, 1),
+        "c-15": (-0.60, 0.586, 0.011, -1, 0),
+        "e-1": (0.586, 0.50, 0.30, 1, 0),
+    }
     assert list(spindle.truth.columns) == ["constraint", "b", "c", "d", "e", "f"]
+    assert sorted(spindle.truth.constraint) == sorted(expected)
     for row in spindle.truth.itertuples():
-        np.testing.assert_array_equal(
-            [row.b, row.c, row.d, row.e, row.f], SPINDLE_SCENE.params(row.constraint)
+        np.testing.assert_allclose(
+            [row.b, row.c, row.d, row.e, row.f], expected[row.constraint], atol=1e-12
         )

@@ -38,6 +38,7 @@ def test_exact_recovery_on_a_wide_surface(name, rng):
     np.testing.assert_allclose(estimate, params, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_noise_free_spindle_recovers_every_identified_constraint(spindle):
     problem = noise_free(spindle)
     result = fit_tls(problem)
@@ -66,6 +67,7 @@ def test_noise_free_spindle_recovers_every_identified_constraint(spindle):
     assert set(result.orientation) == {"approach"}
 
 
+@pytest.mark.slow
 def test_tls_is_poor_but_finite_on_noisy_data(spindle):
     problem = build_problem(
         spindle.task, demonstrations_from_frame(spindle.demonstrations, spindle.task)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import jaxlib
+import pytest
 
 from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, TUNED_JAXLIB, YNN_FUSION_FLAG, add_xla_flag
 
@@ -19,6 +20,7 @@ def _run(code: str, xla_flags: str | None = None) -> str:
     return done.stdout.strip()
 
 
+@pytest.mark.slow
 def test_import_keeps_ynnpack_to_dots_on_a_measured_jaxlib():
     out = _run(
         "import os, cspace_bayes, jax.numpy as jnp; print(float(jnp.ones(3).sum()));"
@@ -30,6 +32,7 @@ def test_import_keeps_ynnpack_to_dots_on_a_measured_jaxlib():
     assert (f"{YNN_FUSION_FLAG}=dot" in flags) == tuned
 
 
+@pytest.mark.slow
 def test_a_flag_the_user_set_is_left_alone():
     out = _run(
         "import os, cspace_bayes; print(os.environ['XLA_FLAGS'])",
@@ -38,6 +41,7 @@ def test_a_flag_the_user_set_is_left_alone():
     assert out == f"{YNN_FUSION_FLAG}=dot,reduce"
 
 
+@pytest.mark.slow
 def test_a_flag_added_before_jax_starts_takes_effect_beside_the_tuning():
     out = _run(
         "import cspace_bayes, jax; from cspace_bayes.xla_flags import add_xla_flag;"
@@ -56,6 +60,7 @@ def test_no_flag_is_added_once_jax_has_started(monkeypatch):
     assert os.environ["XLA_FLAGS"] == ""
 
 
+@pytest.mark.slow
 def test_spreading_over_cores_gives_jax_a_device_per_core_up_to_the_chains():
     code = (
         "import cspace_bayes, jax; from cspace_bayes.xla_flags import cores, spread_over_cores;"

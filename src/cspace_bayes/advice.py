@@ -166,6 +166,14 @@ def advise(result, constraints) -> dict[str, Advice]:
     -------
     dict
         Constraint name to its :class:`Advice` (``.text`` is the plain sentence).
+
+    Examples
+    --------
+    >>> import cspace_bayes as cb
+    >>> from cspace_bayes.simulate import example_problem
+    >>> advice = cb.advise(cb.fit(example_problem(), "map"), ["b-10"])
+    >>> advice["b-10"].text.split(" (")[0]
+    'vary theta from -0.834 rad to 1.11 rad'
     """
     from cspace_bayes.problem import make_layout
 

@@ -226,6 +226,17 @@ def load_demonstrations(path, task: Task) -> Demonstrations:
         For an empty or unreadable file, a missing column, a value that is not a
         finite number, a state the task does not define, ``theta`` beyond ±4π rad,
         or a head constraint without ``delta``.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from cspace_bayes.simulate import simulate
+    >>> sim = simulate("floor-wall")
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "data.csv"
+    >>> sim.demonstrations.to_csv(path, index=False)
+    >>> demos = load_demonstrations(path, sim.task)
+    >>> len(demos.q), sorted(str(s) for s in set(demos.state))
+    (324, ['2', '8', '9'])
     """
     source = str(path)
     return demonstrations_from_frame(_read_table(Path(path), source), task, source)

@@ -40,7 +40,7 @@ import pandas as pd
 
 from cspace_bayes.data import Demonstrations, demonstrations_from_frame
 from cspace_bayes.errors import InputError
-from cspace_bayes.models import PARAMETER_NAMES
+from cspace_bayes.models import COORDINATE_NAMES, PARAMETER_NAMES
 from cspace_bayes.outputs import (
     PARQUET_GENERATOR,
     check_file_out,
@@ -65,7 +65,7 @@ __all__ = [
     "write_denoised",
 ]
 
-COORDINATES = ("y", "z", "theta", "delta")
+COORDINATES = COORDINATE_NAMES
 STATUSES = ("free", "projected", "far", "failed")
 #: Default limit on the Mahalanobis distance moved, in noise sds. At the truth
 #: the squared distance of a k-constraint sample is χ² with k degrees of freedom:
@@ -304,6 +304,16 @@ def denoise(
         posterior draws reached the surfaces) and ``status``.
     denoised : Denoised
         The arrays behind it, with every draw's projection.
+
+    Examples
+    --------
+    >>> import cspace_bayes as cb
+    >>> from cspace_bayes.simulate import example_problem, simulate
+    >>> sim = simulate("floor-wall")
+    >>> result = cb.fit(example_problem(), "map")
+    >>> table, _ = cb.denoise(sim.task, sim.demonstrations, result.posterior, n_draws=5)
+    >>> table.status.value_counts().to_dict()
+    {'projected': 300, 'free': 24}
     """
     demos = data if isinstance(data, Demonstrations) else demonstrations_from_frame(data, task)
     names, draws = posterior_draws(posterior, n_draws)

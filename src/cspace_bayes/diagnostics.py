@@ -43,7 +43,9 @@ __all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "check"]
 RHAT_MAX = 1.01
 ESS_MIN = 400
 BFMI_MIN = 0.3
-#: Posterior sd above this share of the prior sd means the data barely moved the prior.
+#: A posterior sd of b, c or d above this share of the prior's means the data barely
+#: moved the prior: where data determine a length, its sd is far below the prior's L.
+#: The flags and the fit's undetermined warning both use it.
 PRIOR_SHARE = 0.5
 
 
@@ -132,6 +134,16 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     ``advice`` is filled for every ``needs_more_demonstration`` constraint by
     :func:`cspace_bayes.advice.advise` (what to demonstrate next), unless
     ``advise_flagged`` is false.
+
+    Examples
+    --------
+    >>> import cspace_bayes as cb
+    >>> from cspace_bayes.simulate import example_problem
+    >>> flags = cb.check(cb.fit(example_problem(), "tls"))
+    >>> flags[["constraint", "status"]].values.tolist()
+    [['b-10', 'ok'], ['b-8', 'ok']]
+    >>> flags.reasons[0].split(";")[0]
+    "no check ran: method 'tls' gives no uncertainty"
     """
     task = result.problem.task
     length_scale = task.length_scale

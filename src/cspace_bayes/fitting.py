@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from cspace_bayes.dependence import Dependence, dependence, dependent_text, weaker_features
-from cspace_bayes.diagnostics import check
+from cspace_bayes.diagnostics import PRIOR_SHARE, check
 from cspace_bayes.errors import (
     DependentWarning,
     InputError,
@@ -227,6 +227,18 @@ def fit(
     Returns
     -------
     FitResult
+
+    Examples
+    --------
+    >>> import cspace_bayes as cb
+    >>> from cspace_bayes.simulate import example_problem
+    >>> result = cb.fit(example_problem(), "map")
+    >>> result.status.code
+    'ok'
+    >>> result.estimates().round(3).loc["b-10", ["b", "e", "f"]].tolist()
+    [0.198, -0.021, 1.0]
+    >>> result.flags.status.tolist()  # the tolerances ask for more than these data give
+    ['needs_more_demonstration', 'needs_more_demonstration']
     """
     if method not in METHODS:
         raise InputError(f"method {method!r} is unknown; use one of {', '.join(METHODS)}")
@@ -355,14 +367,17 @@ def fit(
     )
 
 
-#: A posterior sd of b, c or d above this share of the prior's, or of the normal
-#: direction above this many radians, means the data leave the constraint to the prior.
-UNDETERMINED_SHARE = 0.5
+#: A posterior sd of the normal direction above this many radians (a spread of about
+#: ±30°, where a normal known to a tolerance would be a few degrees) means the data
+#: leave the constraint's normal to the prior; lengths are judged by
+#: :data:`~cspace_bayes.diagnostics.PRIOR_SHARE`.
 UNDETERMINED_ANGLE = 0.5
 
 
 def undetermined(result: FitResult, sd: np.ndarray | None = None) -> list[str]:
-    """Constraints whose posterior the data barely narrowed (see :data:`UNDETERMINED_SHARE`).
+    """Constraints whose posterior the data barely narrowed: a posterior sd of b, c or d
+    above :data:`~cspace_bayes.diagnostics.PRIOR_SHARE` of the prior's, or of the normal
+    above :data:`UNDETERMINED_ANGLE` radians.
 
     ``sd`` (m, 5) replaces ``result.sd`` when given.
     """
@@ -370,7 +385,7 @@ def undetermined(result: FitResult, sd: np.ndarray | None = None) -> list[str]:
     if sd is None:
         return []
     length = result.problem.task.length_scale
-    lengths = sd[:, :3].max(axis=1) > UNDETERMINED_SHARE * length
+    lengths = sd[:, :3].max(axis=1) > PRIOR_SHARE * length
     angles = np.hypot(sd[:, 3], sd[:, 4]) > UNDETERMINED_ANGLE
     return [c for c, bad in zip(result.constraints, lengths | angles, strict=True) if bad]
 

@@ -218,6 +218,22 @@ def register_model(model: ConstraintModel) -> ConstraintModel:
     -------
     ConstraintModel
         The model, unchanged.
+
+    Examples
+    --------
+    >>> import jax.numpy as jnp
+    >>> def phi(q, params):  # a body vertex on an environment edge, written out
+    ...     b, c, d, e, f = params
+    ...     y, z, theta, _ = q
+    ...     x = y + jnp.cos(theta) * c - jnp.sin(theta) * d
+    ...     w = z + jnp.sin(theta) * c + jnp.cos(theta) * d
+    ...     return e * x + f * w - b
+    >>> model = register_model(ConstraintModel("my_vertex_edge", phi, "body", "environment"))
+    >>> get_model("my_vertex_edge") is model, model.linear_form is None
+    (True, True)
+    >>> float(model.phi(jnp.array([0.0, 0.2, 0.0, 0.0]), jnp.array([0.2, 0.0, 0.0, 0.0, 1.0])))
+    0.0
+    >>> del MODELS["my_vertex_edge"]  # (this example leaves the registry as it was)
     """
     parts = {"body", "head", "environment"}
     if model.vertex_part not in parts or model.edge_part not in parts:

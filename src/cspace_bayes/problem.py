@@ -96,6 +96,15 @@ def build_problem(task: Task, demos: Demonstrations) -> Problem:
     ------
     InputError
         When a constraint's data set has fewer samples than its five parameters.
+
+    Examples
+    --------
+    >>> from cspace_bayes.data import demonstrations_from_frame
+    >>> from cspace_bayes.simulate import simulate
+    >>> sim = simulate("floor-wall")
+    >>> problem = build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
+    >>> problem.constraints, [len(problem.data_set(m)) for m in range(2)]
+    (('b-10', 'b-8'), [150, 150])
     """
     state = demos.state
     present = [label for label in task.states if np.any(state == label)]

@@ -34,7 +34,7 @@ import pandas as pd
 
 from cspace_bayes.advice import MIN_SPAN
 from cspace_bayes.errors import InputError
-from cspace_bayes.models import PARAMETER_NAMES
+from cspace_bayes.models import COORDINATE_NAMES, PARAMETER_NAMES
 from cspace_bayes.outputs import (
     GENERATOR_TAG,
     check_file_out,
@@ -51,7 +51,7 @@ STATUS_COLOUR = {
     "needs_more_demonstration": "#b35900",
     "not_converged": "#c62828",
 }
-VARIABLES = ("y", "z", "theta", "delta")
+VARIABLES = COORDINATE_NAMES
 #: Display unit per configuration variable: name and factor from the internal unit.
 DISPLAY = {"y": ("mm", 1e3), "z": ("mm", 1e3), "theta": ("°", 180 / math.pi), "delta": ("mm", 1e3)}
 #: The sweep of a residual figure reaches this share of the demonstrated span (or of
@@ -412,6 +412,17 @@ def write_report(
 
     ``out`` must be new or a report of ours (:func:`is_report_file`); ``force``
     overwrites another file. It is never one of ``inputs``, nor a folder.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> import cspace_bayes as cb
+    >>> from cspace_bayes.simulate import example_problem
+    >>> result = cb.fit(example_problem(), "tls")
+    >>> results = cb.Results.from_fit(result)
+    >>> page = cb.write_report(results, result.problem, pathlib.Path(tempfile.mkdtemp()) / "r.html")
+    >>> page.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
+    True
     """
     check_file_out(out, ours=is_report_file, force=force, inputs=inputs)
     page = report_html(results, problem, truth)

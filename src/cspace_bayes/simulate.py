@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.models import MODELS, PARAMETER_NAMES
+from cspace_bayes.models import COORDINATE_NAMES, MODELS, PARAMETER_NAMES
 from cspace_bayes.projection import project
 from cspace_bayes.surfaces import MAX_SLOTS, slot_residual
 from cspace_bayes.task import Constraint, Feature, Task
@@ -424,7 +424,7 @@ def measure(paths: TruePaths, seed: int, scene: Scene = SPINDLE_SCENE) -> Simula
     rng = np.random.default_rng(seed)
     measured = paths.q + rng.normal(size=paths.q.shape) * np.array(NOISE_SD)
     demonstrations = paths.frame.copy()
-    for k, column in enumerate(("y", "z", "theta", "delta")):
+    for k, column in enumerate(COORDINATE_NAMES):
         demonstrations[column] = measured[:, k]
     truth = pd.DataFrame(
         [scene.params(name) for name in scene.constraints], columns=list(PARAMETER_NAMES)
@@ -490,7 +490,7 @@ def simulate_floor_wall(seed: int = 0, n: int = 150, noise: bool = True) -> Simu
     states = ["2"] * 12 + ["8"] * n + ["2"] * 12 + ["9"] * n
     q = true_q + rng.normal(size=true_q.shape) * np.array(NOISE_SD) if noise else true_q.copy()
     frame = pd.DataFrame({"demo": "D1", "t": np.arange(len(q)) / RATE_HZ, "state": states})
-    for k, c in enumerate(("y", "z", "theta", "delta")):
+    for k, c in enumerate(COORDINATE_NAMES):
         frame[c] = q[:, k]
     truth = pd.DataFrame(
         [(name, *params) for name, params in FLOOR_WALL_TRUTH.items()],

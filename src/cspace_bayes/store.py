@@ -58,6 +58,16 @@ def save_results(result: FitResult, out, *, force: bool = False) -> Path:
     ``out`` must be new, empty or a results folder of ours; ``force`` replaces any
     other folder (:func:`cspace_bayes.outputs.check_folder_out` says which are
     refused even then).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> import cspace_bayes as cb
+    >>> from cspace_bayes.simulate import example_problem
+    >>> folder = pathlib.Path(tempfile.mkdtemp()) / "R"
+    >>> out = cb.save_results(cb.fit(example_problem(), "tls"), folder)
+    >>> sorted(p.name for p in out.iterdir())
+    ['.cspace-bayes', 'demonstrations.csv', 'flags.csv', 'summary.csv', 'task.toml']
     """
     return write_folder_atomically(
         out, "results", lambda folder: write_results(result, folder), force=force
@@ -108,6 +118,17 @@ def load_results(folder) -> Results:
     ------
     InputError
         When the folder or one of its files is missing.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> import cspace_bayes as cb
+    >>> from cspace_bayes.simulate import example_problem
+    >>> folder = pathlib.Path(tempfile.mkdtemp()) / "R"
+    >>> out = cb.save_results(cb.fit(example_problem(), "tls"), folder)
+    >>> results = cb.load_results(out)
+    >>> results.posterior is None, results.problem().constraints  # tls has no posterior
+    (True, ('b-10', 'b-8'))
     """
     import xarray as xr
 

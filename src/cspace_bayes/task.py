@@ -203,6 +203,16 @@ def load_task(path) -> Task:
     InputError
         For a missing or unreadable file, a TOML syntax error, or any key that
         is missing, mistyped or inconsistent; the message names the key.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from cspace_bayes.simulate import floor_wall_task
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "task.toml"
+    >>> _ = path.write_text(task_to_toml(floor_wall_task()))
+    >>> task = load_task(path)
+    >>> sorted(task.constraints), task.states["28"]
+    (['b-10', 'b-8'], ('b-10', 'b-8'))
     """
     source = str(path)
     try:

@@ -96,5 +96,11 @@ def spread_over_cores(chains: int) -> bool:
     the chains run in lockstep on one core. The command line calls this; from
     Python, call it before the first JAX computation. Nothing is changed when the
     user's ``XLA_FLAGS`` sets the device count already or when JAX has started.
+
+    Examples
+    --------
+    >>> import os
+    >>> spread_over_cores(4)  # here JAX has started already, so nothing changes
+    False
     """
     return add_xla_flag(DEVICE_COUNT_FLAG, str(min(chains, cores())))

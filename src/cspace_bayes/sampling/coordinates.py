@@ -1,0 +1,194 @@
+r"""The sampler's coordinates: the normal's angle mapped onto a quarter turn, each edge's
+offset taken at an anchor, and the mode and its Hessian in them.
+
+.. math::
+
+    y = (c, d \text{ per vertex}; s, w \text{ per edge}), \qquad
+    \alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w, \qquad b = s + g_k(\bar q_k)
+
+(:class:`Frame`). The map from y to the flat vector has Jacobian determinant
+:math:`\prod (\pi/2)(1 - \tanh^2 w)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cspace_bayes.likelihood import Layout
+from cspace_bayes.posterior import Mode, log_posterior
+
+__all__ = [
+    "Coordinates",
+    "Frame",
+    "coordinates",
+    "feature_names",
+    "flat_from_y",
+    "log_density_y",
+    "log_jacobian",
+    "make_frame",
+    "moving_constraints",
+]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    r"""What maps the sampler's coordinates y to the flat vector, beside y itself.
+
+    An edge's coordinates are :math:`(s, w)`: the normal angle
+    :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w` and the offset at its anchor,
+
+    .. math::
+
+        b = s + g_k(\bar q_k;\ c, d, \alpha), \qquad \varphi_k = g_k - b,
+
+    where k (``anchor_of``) is the constraint on the edge with the most samples and
+    :math:`\bar q_k` (``anchor_q``) their mean configuration: :math:`s = -\varphi_k(\bar
+    q_k)`. Every built-in model has this form, and for any model ``phi`` the map is
+    :math:`b = s + \varphi_k(\bar q_k; 0, c, d, e, f)`. Why: on narrow data the data fix
+    :math:`\varphi_k` near :math:`\bar q_k` to the noise over √n, but not the vertex
+    along its lever arm nor the normal exactly; with b itself as the coordinate, moving
+    either moves b with it (:math:`b \approx (e, f) \cdot (A + R(\theta)(c, d))` at
+    :math:`\bar q_k`), a thin tube that turns as the normal turns. At the anchor the
+    offset is nearly apart from them. The map is triangular with unit diagonal (b is s
+    plus a function of the other coordinates), so its Jacobian determinant is 1. An
+    edge whose constraints have no samples keeps :math:`s = b` (``anchor_of`` -1).
+    """
+
+    alpha0: jax.Array  # (edges,)
+    anchor_q: jax.Array  # (edges, 4)
+    anchor_of: tuple[int, ...] = dataclasses.field(metadata={"static": True})
+
+
+def make_frame(layout: Layout, alpha0, anchored: bool = True) -> Frame:
+    """The frame of ``layout`` with the mode's normal angles ``alpha0``.
+
+    Each edge is anchored at the mean configuration of the samples of its constraint
+    with the most samples (the first of them on a tie); with ``anchored`` false none is
+    (the offset b itself is the coordinate, for comparison).
+    """
+    samples = layout.constraint_samples
+    anchor_of, anchor_q = [], np.zeros((len(layout.edges), 4))
+    for e in range(len(layout.edges)):
+        users = [k for k in range(len(layout.constraints)) if layout.edge_of[k] == e]
+        k = max(users, key=lambda k: samples[k])
+        if samples[k] == 0 or not anchored:
+            anchor_of.append(-1)
+            continue
+        anchor_of.append(k)
+        anchor_q[e] = np.concatenate(
+            [np.asarray(g.q) for g in layout.groups if k in g.constraints]
+        ).mean(axis=0)
+    return Frame(jnp.asarray(alpha0), jnp.asarray(anchor_q), tuple(anchor_of))
+
+
+def anchor_offsets(layout: Layout, frame: Frame, vertex_cd, alpha):
+    r""":math:`g_k(\bar q_k)` of each edge's anchor (0 where it has none), (edges,)."""
+    offsets = []
+    for e, k in enumerate(frame.anchor_of):
+        if k < 0:
+            offsets.append(jnp.zeros(()))
+            continue
+        c, d = vertex_cd[layout.vertex_of[k]]
+        params = jnp.stack([0.0, c, d, jnp.cos(alpha[e]), jnp.sin(alpha[e])])
+        offsets.append(layout.models[k].phi(frame.anchor_q[e], params))
+    return jnp.stack(offsets) if offsets else jnp.zeros(0)
+
+
+def moving_constraints(layout: Layout, frame: Frame, features) -> list[int]:
+    """The constraints whose parameters move with any of ``features`` (vertices first).
+
+    A constraint's parameters are its vertex's and its edge's, and its edge's offset b
+    moves with the vertex of the edge's anchor as well.
+    """
+    held = set(features)
+    nv = len(layout.vertices)
+    uses = []
+    for k in range(len(layout.constraints)):
+        e = layout.edge_of[k]
+        mine = {layout.vertex_of[k], nv + e}
+        if frame.anchor_of[e] >= 0:
+            mine.add(layout.vertex_of[frame.anchor_of[e]])
+        if mine & held:
+            uses.append(k)
+    return uses
+
+
+class Coordinates(NamedTuple):
+    """The mode in the sampler's coordinates: ``y0``, the ``frame`` and the Hessian of −log p(y)."""
+
+    y0: np.ndarray
+    frame: Frame
+    hessian: np.ndarray
+
+
+def flat_from_y(layout: Layout, y, frame: Frame):
+    nv = len(layout.vertices)
+    edge = y[2 * nv :].reshape(-1, 2)
+    alpha = frame.alpha0 + 0.5 * math.pi * jnp.tanh(edge[:, 1])
+    vertex_cd = y[: 2 * nv].reshape(nv, 2)
+    b = edge[:, 0] + anchor_offsets(layout, frame, vertex_cd, alpha)
+    return layout.join(vertex_cd, b, alpha)
+
+
+def log_jacobian(layout: Layout, y):
+    """log |dα/dw| summed over the edges, up to a constant."""
+    w = y[2 * len(layout.vertices) :].reshape(-1, 2)[:, 1]
+    return jnp.sum(jnp.log1p(-(jnp.tanh(w) ** 2)))
+
+
+def log_density_y(layout: Layout, y, frame: Frame, length_scale):
+    flat = flat_from_y(layout, y, frame)
+    return log_posterior(layout, flat, length_scale) + log_jacobian(layout, y)
+
+
+# Jitted, so that NUTS traces and batches the density once rather than at every use.
+log_density_jit = jax.jit(log_density_y, static_argnums=3)
+log_density_rows = jax.jit(jax.vmap(log_density_y, (None, 0, None, None)), static_argnums=3)
+
+
+def coordinates(layout: Layout, mode: Mode, anchored: bool = True) -> Coordinates:
+    r"""The mode in the sampler's coordinates (``w = 0`` there) and the Hessian there.
+
+    ``anchored``: whether the edges' offsets are taken at their anchors (:class:`Frame`,
+    :func:`make_frame`).
+
+    The Hessian of :math:`-\log p(y)` follows from the mode's own (of the flat vector,
+    ``mode.hessian``, which must be that of ``layout``'s posterior) by the chain rule,
+    with no second compiled Hessian. In :math:`\tilde y = (c, d; b, w)`, at
+    :math:`w = 0`, :math:`d\alpha/dw = \pi/2` and :math:`d^2\alpha/dw^2 = 0`, and
+    :math:`-\log(1 - \tanh^2 w)` (the angle map's Jacobian) has second derivative 2,
+    so :math:`H_{\tilde y} = D H_{\text{flat}} D + 2 \operatorname{diag}(1_w)` with
+    :math:`D = \operatorname{diag}(1 \text{ per length}, \tfrac{\pi}{2} \text{ per } w)`;
+    then the anchored offsets (:class:`Frame`), with :math:`J = \partial\tilde y/\partial
+    y` (from JAX, small), give :math:`H_y = J^\top H_{\tilde y} J`, exact where the
+    gradient vanishes (the term of the map's second derivatives is the gradient's).
+    """
+    nv = len(layout.vertices)
+    vertex_cd, _, alpha0 = layout.split(jnp.asarray(mode.flat))
+    frame = make_frame(layout, alpha0, anchored)
+    angles = np.arange(2 * nv + 1, layout.size, 2)
+    scale = np.ones(layout.size)
+    scale[angles] = 0.5 * math.pi
+    hessian = scale[:, None] * np.asarray(mode.hessian, dtype=np.float64) * scale[None, :]
+    hessian[angles, angles] += 2.0
+    y0 = np.asarray(mode.flat, dtype=np.float64).copy()
+    y0[angles] = 0.0
+    y0[2 * nv :: 2] -= np.asarray(anchor_offsets(layout, frame, vertex_cd, alpha0))
+
+    def unanchored(y):  # y -> (c, d; b, w)
+        return flat_from_y(layout, y, frame).at[angles].set(y[angles])
+
+    jac = np.asarray(jax.jacfwd(unanchored)(jnp.asarray(y0)))
+    return Coordinates(y0=y0, frame=frame, hessian=jac.T @ hessian @ jac)
+
+
+def feature_names(layout: Layout) -> list[str]:
+    """``"vertex NAME"`` then ``"edge NAME"``, in the order of the flat vector."""
+    return [f"vertex {f.name}" for f in layout.vertices] + [f"edge {f.name}" for f in layout.edges]

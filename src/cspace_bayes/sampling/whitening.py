@@ -1,0 +1,69 @@
+r"""Blocks of the sampler's coordinates, each whitened by its conditional Laplace covariance."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cspace_bayes.posterior import saddle_free
+from cspace_bayes.sampling.coordinates import Coordinates, Frame
+
+__all__ = ["Whitening", "covariance", "inverse_root", "whitening", "y_from_z"]
+
+
+def inverse_root(hessian, length_scale: float) -> np.ndarray:
+    r"""A square root :math:`M` of the inverse of a Hessian, :math:`M M^\top = H^{-1}`.
+
+    From the eigendecomposition, each curvature taken as its absolute value (as in the
+    saddle-free Newton step: a point short of the mode can hold a direction of negative
+    curvature, seed 12 of the simulated spindle one of −3e5) and floored at the
+    prior's 1/L², which bounds every length. No Cholesky factorisation: with
+    curvatures from 1 to 5e17 (that seed again) the inverse is not numerically
+    positive definite, while its eigenvector form is exact.
+    """
+    values, vectors = saddle_free(hessian, 1.0 / length_scale**2)
+    return vectors / np.sqrt(values)
+
+
+def covariance(hessian, length_scale: float) -> np.ndarray:
+    """The inverse of a Hessian, as :func:`inverse_root` treats it."""
+    root = inverse_root(hessian, length_scale)
+    return root @ root.T
+
+
+class Whitening(NamedTuple):
+    r"""Blocks of coordinates, each whitened by its conditional Laplace covariance.
+
+    :math:`y = y_0 + \sum_j P_j L_j z_j`, with :math:`P_j` placing block j's coordinates
+    ``blocks[j]`` and :math:`L_j L_j^\top = (H_{jj})^{-1}` (:func:`inverse_root`), :math:`H`
+    the Hessian of :math:`-\log p(y)` at the mode. With one block this is the plain
+    Laplace whitening.
+    """
+
+    y0: jax.Array
+    frame: Frame
+    blocks: tuple  # index arrays into y
+    chols: tuple
+
+
+def whitening(coords: Coordinates, blocks, length_scale: float) -> Whitening:
+    """The whitening of ``coords`` for the given ``blocks`` (index arrays into y)."""
+    chols = []
+    for index in blocks:
+        chols.append(jnp.asarray(inverse_root(coords.hessian[np.ix_(index, index)], length_scale)))
+    return Whitening(
+        y0=jnp.asarray(coords.y0),
+        frame=coords.frame,
+        blocks=tuple(jnp.asarray(i) for i in blocks),
+        chols=tuple(chols),
+    )
+
+
+def y_from_z(white: Whitening, zs):
+    y = white.y0
+    for index, chol, z in zip(white.blocks, white.chols, zs, strict=True):
+        y = y.at[index].add(chol @ z)
+    return y
