@@ -4,7 +4,8 @@ simulated task.
 The test workers (pytest-xdist, one per core) share the two costliest fixtures, the
 spindle's true paths and its map fit: the first worker to ask makes them and pickles
 them beside the workers' temporary folders, the other reads them back (a lock on a file
-orders the two). With ``-n 0`` they are made in-process.
+orders the two). With ``-n 0`` they are made in-process. The workers also share JAX's
+compilation cache for the run.
 """
 
 import fcntl
@@ -33,6 +34,20 @@ def _shared(tmp_path_factory, worker_id, name, make):
         value = make()
         path.write_bytes(pickle.dumps(value))
         return value
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _shared_compilation_cache(tmp_path_factory, worker_id):
+    """The workers share JAX's persistent compilation cache for this run (a fresh folder
+    each run): a function that both compile with the same shapes is compiled once, which
+    takes about a tenth off the suite (docs/lab/2026-12-17-redesign.md)."""
+    import jax
+
+    if worker_id != "master":
+        root = tmp_path_factory.getbasetemp().parent / "jax-cache"
+        jax.config.update("jax_compilation_cache_dir", str(root))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    yield
 
 
 @pytest.fixture(scope="session")

@@ -6,11 +6,11 @@ intersection :math:`M` of the state's C-surfaces nearest to the measurement
 
 .. math::
 
-    \hat q(\theta) = \arg\min_{x \in M(\theta)} (x - q)^\top \Sigma^{-1} (x - q),
+    \hat q(p) = \arg\min_{x \in M(p)} (x - q)^\top \Sigma^{-1} (x - q),
 
 found by :func:`cspace_bayes.projection.project` (iterated linearised constrained
 least squares, JAX derivatives, batched over samples). Done for each of a set of
-posterior draws :math:`\theta_s`, it gives the denoised configuration's mean and
+posterior draws :math:`p_s` of the parameters, it gives the denoised configuration's mean and
 sd per coordinate: the model's uncertainty carried onto the path.
 
 Every sample is kept. Its ``status`` is
@@ -188,8 +188,8 @@ def _project_draws(phis, q, draws, constraint_slot, model_slot, mask, iterations
 
         return project(residual, q, metric, mask, iterations)
 
-    def per_draw(theta):
-        return jax.vmap(one)(q, theta[constraint_slot], model_slot, mask)
+    def per_draw(params):
+        return jax.vmap(one)(q, params[constraint_slot], model_slot, mask)
 
     return jax.lax.map(per_draw, draws)
 
