@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import cspace_bayes.fitting as fit_module
+import cspace_bayes.search as search_module
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.dependence import (
@@ -19,10 +19,11 @@ from cspace_bayes.dependence import (
 )
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import DependentWarning
-from cspace_bayes.fitting import fit, search_mode
+from cspace_bayes.fitting import fit
 from cspace_bayes.likelihood import state_gradients
 from cspace_bayes.posterior import find_mode, initial_flat
 from cspace_bayes.problem import make_layout
+from cspace_bayes.search import search_mode
 from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
 
 TRUTH = np.array([FLOOR, WALL])
@@ -121,7 +122,7 @@ def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
         calls.append(np.array(start))
         return stuck if len(calls) == 1 else find_mode(layout, start, length_scale)
 
-    monkeypatch.setattr(fit_module, "find_mode", first_stuck)
+    monkeypatch.setattr(search_module, "find_mode", first_stuck)
     found, table, _ = search_mode(layout, start, 1.0)
     assert len(calls) == 3
     # the first-order distance fails at such a point, so state 28 also looks misfit
@@ -146,7 +147,7 @@ def test_a_fit_whose_surfaces_stay_one_warns(monkeypatch):
     layout = make_layout(problem)
     best = find_mode(layout, initial_flat(layout, TRUTH, 1.0), 1.0)
     stuck = best._replace(flat=on_the_floor(best.flat))
-    monkeypatch.setattr(fit_module, "find_mode", lambda *args: stuck)
+    monkeypatch.setattr(search_module, "find_mode", lambda *args: stuck)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = fit(problem, "map")

@@ -21,6 +21,7 @@ CORE = {
     "kcr",
     "misfit",
     "dependence",
+    "search",
     "sampling",
     "errors",
     "xla_flags",

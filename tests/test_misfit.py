@@ -13,12 +13,13 @@ from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import MisfitWarning
-from cspace_bayes.fitting import fit, search_mode, starting_estimates
+from cspace_bayes.fitting import fit, starting_estimates
 from cspace_bayes.likelihood import log_likelihood, squared_distances
 from cspace_bayes.misfit import MISFIT_P, MISFIT_RATIO, private_features, state_fit, unexplained
 from cspace_bayes.models import MODELS
 from cspace_bayes.posterior import find_mode, initial_flat
 from cspace_bayes.problem import make_layout
+from cspace_bayes.search import search_mode
 from cspace_bayes.task import Constraint, Feature
 from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
 
@@ -106,7 +107,7 @@ def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # mode search stops in a local mode with j 25 m away and state 66 misfit; the
     # best point of the grid, the rest held, is near the truth, and the second
     # search, j started there, reaches the mode that the truth leads to.
-    from cspace_bayes.fitting import _grid_restart
+    from cspace_bayes.search import _grid_restart
 
     problem = three_data(0)
     layout = make_layout(problem)

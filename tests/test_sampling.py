@@ -15,7 +15,7 @@ from numpyro.infer.gibbs import GIBBS_SITES_KWARG
 from numpyro.infer.util import log_density
 
 from cspace_bayes.diagnostics import _run_figures
-from cspace_bayes.fitting import search_mode, starting_estimates
+from cspace_bayes.fitting import starting_estimates
 from cspace_bayes.likelihood import constraint_params
 from cspace_bayes.posterior import initial_flat, log_posterior
 from cspace_bayes.problem import make_layout
@@ -37,6 +37,7 @@ from cspace_bayes.sampling.blocks import split_blocks
 from cspace_bayes.sampling.coordinates import flat_from_y, log_density_y
 from cspace_bayes.sampling.kernels import ConditionalNUTS, blocked_log_density
 from cspace_bayes.sampling.whitening import inverse_root, y_from_z
+from cspace_bayes.search import search_mode
 from tests.test_misfit import three_data
 from tests.test_posterior import degenerate_data, small_data
 

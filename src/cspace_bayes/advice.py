@@ -36,6 +36,7 @@ import numpy as np
 
 from cspace_bayes.kcr import fisher_information
 from cspace_bayes.likelihood import Layout, constraint_params
+from cspace_bayes.posterior import covariance
 from cspace_bayes.projection import project
 
 __all__ = ["DURATIONS", "WIDENINGS", "Advice", "advise", "data_rate", "segment_information"]
@@ -232,7 +233,7 @@ def advise(result, constraints) -> dict[str, Advice]:
             for seconds in DURATIONS:
                 for variable, lo, hi, lo0, hi0, per_sample in segments[widen]:
                     total = info + seconds * rate * per_sample
-                    sd, angle_sd = _predicted(jac, np.linalg.inv(total), layout, m)
+                    sd, angle_sd = _predicted(jac, covariance(total), layout, m)
                     worst = max(sd.max() / task.tolerance_length, angle_sd / task.tolerance_angle)
                     if best is None or worst < best[0]:
                         best = (worst, variable, lo, hi, seconds, sd, angle_sd)

@@ -12,7 +12,7 @@ spindle it put vertex c on vertex d and edge 15 on edge 16 (c-15 and d-16, which
 share states 47 and 1, then one surface), with Hessian eigenvalues up to 4e17
 where a mode's largest are about 1e10; on seeds 12 and 16 a start at the truth
 reached modes that fit every state, with log posterior 1.0 lower and 12.1 higher
-than the stop (:func:`cspace_bayes.fitting.search_mode` searches again from there).
+than the stop (:func:`cspace_bayes.search.search_mode` searches again from there).
 
 For each pair of constraints j, k of a state and each sample, let
 :math:`u_j = \Sigma^{1/2}\nabla_q\varphi_j / \lVert\Sigma^{1/2}\nabla_q\varphi_j\rVert`;

@@ -11,16 +11,13 @@ then either the Laplace standard deviations (``map``) or NUTS from the mode
 from __future__ import annotations
 
 import dataclasses
-import functools
 import warnings
 from statistics import NormalDist
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.dependence import Dependence, dependence, dependent_text, weaker_features
+from cspace_bayes.dependence import dependent_text
 from cspace_bayes.diagnostics import PRIOR_SHARE, check
 from cspace_bayes.errors import (
     DependentWarning,
@@ -30,30 +27,24 @@ from cspace_bayes.errors import (
     UndeterminedWarning,
 )
 from cspace_bayes.fns import fns_params
-from cspace_bayes.likelihood import Layout, constraint_params
+from cspace_bayes.likelihood import constraint_params
 from cspace_bayes.misfit import (
-    MISFIT_P,
-    StateFit,
     misfit_text,
-    private_features,
-    state_fit,
-    unexplained,
 )
-from cspace_bayes.models import PARAMETER_NAMES
 from cspace_bayes.orientation import flip, orient_all
 from cspace_bayes.posterior import (
-    Mode,
-    find_mode,
     initial_flat,
     laplace_cov,
-    log_posterior,
+    laplace_draws,
 )
+from cspace_bayes.posterior_tree import datatree, posterior_stats
 from cspace_bayes.problem import Problem, make_layout
 from cspace_bayes.results import FitResult, fit_status
 from cspace_bayes.sampling import run_nuts
+from cspace_bayes.search import search_mode
 from cspace_bayes.tls import fit_tls
 
-__all__ = ["METHODS", "MODES", "fit", "search_mode", "starting_estimates", "undetermined"]
+__all__ = ["METHODS", "MODES", "fit", "starting_estimates", "undetermined"]
 
 METHODS = ("tls", "map", "nuts")
 MODES = ("joint", "independent")
@@ -69,126 +60,6 @@ def starting_estimates(problem: Problem) -> np.ndarray:
     flips, _ = orient_all(problem, start)
     start[flips] = flip(start[flips])
     return start
-
-
-#: The grids over which :func:`search_mode` restarts a misfit feature: lengths over
-#: ±2 prior scales in steps of a tenth, normal angles every 5°.
-RESTART_LENGTHS = np.linspace(-2.0, 2.0, 41)
-RESTART_ANGLES = np.radians(np.arange(-180, 180, 5))
-
-
-@functools.partial(jax.jit, static_argnums=2)
-def _objectives(candidates, layout: Layout, length_scale: float):
-    """The negative log posterior of each row of ``candidates``, 64 rows at a time."""
-    return jax.lax.map(lambda x: -log_posterior(layout, x, length_scale), candidates, batch_size=64)
-
-
-def _grid_restart(layout: Layout, flat, vertices, edges, length_scale: float) -> np.ndarray:
-    """``flat`` with each listed vertex's (c, d), then each edge's (b, α), moved to the
-    best point of a grid (the rest held): see :data:`RESTART_LENGTHS`."""
-    x = np.array(flat, dtype=np.float64)
-    nv = len(layout.vertices)
-    lengths = RESTART_LENGTHS * length_scale
-    slots = [(2 * v, np.meshgrid(lengths, lengths, indexing="ij")) for v in vertices]
-    slots += [(2 * nv + 2 * e, np.meshgrid(lengths, RESTART_ANGLES, indexing="ij")) for e in edges]
-    for first, (u, w) in slots:
-        candidates = np.tile(x, (u.size, 1))
-        candidates[:, first], candidates[:, first + 1] = u.ravel(), w.ravel()
-        values = np.array(_objectives(jnp.asarray(candidates), layout, length_scale))
-        values[~np.isfinite(values)] = np.inf
-        x[first : first + 2] = candidates[np.argmin(values), first : first + 2]
-    return x
-
-
-def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, StateFit, Dependence]:
-    """The posterior mode from ``start``, searched again where it leaves a state misfit
-    or two constraints of a state one surface.
-
-    After :func:`~cspace_bayes.posterior.find_mode`, :func:`~cspace_bayes.misfit.state_fit`
-    tests whether the mode explains every state's data, and
-    :func:`~cspace_bayes.dependence.dependence` whether the constraints of each state
-    are still distinct surfaces at its data. Where some state's distances are beyond
-    what the noise explains (:func:`~cspace_bayes.misfit.unexplained`: misfit, or
-    only a little off but beyond chance), or some pair dependent, the search runs
-    twice more from ``start``, with each feature that only such states'
-    constraints use, and each feature of a dependent pair's weaker
-    constraint that the other does not use
-    (:func:`~cspace_bayes.dependence.weaker_features`), moved (1) to the best point
-    of a grid (a vertex's (c, d) over ±2 prior scales, an edge's offset likewise and
-    its normal every 5°), the rest held at the mode found, and (2) to the prior's
-    centre (lengths 0, normals kept); of the three modes, the highest without a
-    dependent pair is kept (the highest of all if every one has one). A point with a
-    dependent pair is not a mode of the model, whose first-order distance fails
-    there (:mod:`cspace_bayes.dependence`), even where its log posterior is higher.
-
-    This catches a local mode left by a start far off: on seed 23 of the simulated
-    spindle FNS put j-3's vertex 3 m away and the mode found had it 12 m away, states
-    66 and 61 misfit (log posterior −6 671); the grid put it at (0.4, 0.0) m and the
-    search from there reached the mode that a start at the truth leads to (−4 605),
-    where the one from the prior's centre reached another local mode (−10 887). On
-    seed 88 it was the other way round (the grid's −4 802 against the centre's −4 799,
-    the truth's), since the poorly determined constraints' valleys hold local modes of
-    their own. (A restart from the mode found, with only the misfit features moved,
-    keeps the compromise that they have pulled their neighbours into.) On seeds 12
-    and 16 the first search stopped with c-15 and d-16 one surface; the grid's
-    restart of vertex c and edge 15 reached the mode that the truth leads to (−4 710.3
-    and −4 557.6), the centre's worse ones (−9 814, −39 406).
-
-    Returns the mode, its :func:`~cspace_bayes.misfit.state_fit` table and its
-    :func:`~cspace_bayes.dependence.dependence` table.
-    """
-    found = find_mode(layout, start, length_scale)
-    table = state_fit(layout, found.flat)
-    pairs = dependence(layout, found.flat)
-    suspect = unexplained(table)
-    misfit_v, misfit_e = private_features(layout, table, suspect)
-    weak_v, weak_e = weaker_features(layout, pairs)
-    vertices, edges = sorted({*misfit_v, *weak_v}), sorted({*misfit_e, *weak_e})
-    if not (vertices or edges):
-        return found, table, pairs
-    slots = [2 * v for v in vertices] + [2 * len(layout.vertices) + 2 * e for e in edges]
-    moved = _grid_restart(layout, found.flat, vertices, edges, length_scale)
-    centre = np.array(found.flat)
-    for first in slots:
-        centre[first] = 0.0  # a vertex at (0, 0), an edge's offset 0 with its normal kept
-        if first < 2 * len(layout.vertices):
-            centre[first + 1] = 0.0
-    names = [f"vertex {layout.vertices[v].name}" for v in vertices]
-    names += [f"edge {layout.edges[e].name}" for e in edges]
-    why = []
-    if misfit_v or misfit_e:
-        if table.misfit.any():
-            why.append(f"misfit {', '.join(table.state[table.misfit])}")
-        beyond = suspect & ~table.misfit
-        if beyond.any():
-            why.append(f"beyond the noise, p < {MISFIT_P:.0e}: {', '.join(table.state[beyond])}")
-    if weak_v or weak_e:
-        why.append(f"dependent {'; '.join(dependent_text(pairs, layout.constraints))}")
-
-    stuck = bool(pairs.dependent.any())
-    best, best_dependent, best_pairs = found, stuck, pairs
-    message = f"; searched again with {', '.join(names)} ({'; '.join(why)})"
-    evaluations = found.evaluations
-    for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
-        restart = np.array(start, dtype=np.float64)
-        for first in slots:
-            restart[first : first + 2] = point[first : first + 2]
-        again = find_mode(layout, restart, length_scale)
-        evaluations += again.evaluations
-        again_pairs = dependence(layout, again.flat)
-        dependent = bool(again_pairs.dependent.any())
-        message += f"; {how}: log posterior {again.log_posterior:.6g}"
-        message += f"{', a dependent pair' * dependent} ({again.message})"
-        # without a dependent pair where the best has one, else higher beyond rounding
-        if (not dependent, again.log_posterior - 1e-6) > (not best_dependent, best.log_posterior):
-            best, best_dependent, best_pairs = again, dependent, again_pairs
-    first = f"{found.message} (log posterior {found.log_posterior:.6g}"
-    first += f"{', a dependent pair' * stuck})"
-    message = f"{first}{message}; kept: " + (
-        "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
-    )
-    best = best._replace(message=message, evaluations=evaluations)
-    return best, table if best is found else state_fit(layout, best.flat), best_pairs
 
 
 def fit(
@@ -311,7 +182,7 @@ def fit(
             sd=sd,
             orientation=rules,
             stats=stats,
-            posterior=_datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
+            posterior=datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
             mode=found,
             layout_mode=mode,
             state_fit=fitness,
@@ -332,7 +203,7 @@ def fit(
     )
     draws_ = np.array(samples.params)
     draws_[:, :, flips] = flip(draws_[:, :, flips])
-    posterior = _datatree(
+    posterior = datatree(
         problem,
         draws_,
         samples.stats,
@@ -341,7 +212,7 @@ def fit(
         seed=seed,
         loose=(samples.loose_features, samples.loose_constraints),
     )
-    stats = _posterior_stats(posterior, problem.constraints)
+    stats = posterior_stats(posterior, problem.constraints)
     result = FitResult(
         method="nuts",
         problem=problem,
@@ -422,87 +293,3 @@ def _finish(result: FitResult, issues: list[tuple]) -> FitResult:
     for _, category, message in issues:
         warnings.warn(message, category, stacklevel=3)
     return dataclasses.replace(result, flags=check(result), status=fit_status(issues))
-
-
-#: Draws of the Laplace approximation that ``map`` stores as its posterior.
-LAPLACE_DRAWS = 1000
-
-
-def laplace_draws(layout, flat, cov, *, seed: int, n: int = LAPLACE_DRAWS) -> np.ndarray:
-    """Draws (1, n, m, 5) of every constraint's parameters from N(mode, Laplace covariance)."""
-    rng = np.random.default_rng(seed)
-    flats = rng.multivariate_normal(flat, cov, size=n, method="eigh")
-    params = jax.vmap(lambda x: constraint_params(layout, x))(jnp.asarray(flats))
-    return np.array(params)[None]
-
-
-def _datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: int, loose=((), ())):
-    """The ArviZ DataTree of ``posterior.nc``: ``b c d e f``, dims (chain, draw, constraint).
-
-    For ``map`` the "posterior" holds draws of the Laplace approximation (one
-    chain, no sampler statistics), so that every fit with an uncertainty leaves
-    draws for :mod:`cspace_bayes.denoise`. For ``nuts`` the posterior's attributes
-    ``loose_features`` and ``loose_constraints`` name, comma-separated, the features
-    sampled in a block of their own and the constraints that use them (empty when
-    none; :mod:`cspace_bayes.sampling`), whose sampler statistics are the
-    ``loose_*`` variables of ``sample_stats``.
-    """
-    import arviz as az
-
-    names = list(problem.constraints)
-    specs = [problem.task.constraints[n] for n in names]
-    groups = {"posterior": {p: draws[..., k] for k, p in enumerate(PARAMETER_NAMES)}}
-    if stats is not None:
-        groups["sample_stats"] = stats
-    return az.from_dict(
-        {
-            **groups,
-            "constant_data": {
-                "model": np.array([c.model.name for c in specs]),
-                "vertex": np.array([c.vertex.name for c in specs]),
-                "edge": np.array([c.edge.name for c in specs]),
-                "vertex_part": np.array([c.vertex.part for c in specs]),
-                "edge_part": np.array([c.edge.part for c in specs]),
-            },
-        },
-        dims={
-            **{p: ["constraint"] for p in PARAMETER_NAMES},
-            **{k: ["constraint"] for k in ("model", "vertex", "edge", "vertex_part", "edge_part")},
-        },
-        coords={"constraint": names},
-        attrs={
-            "posterior": {
-                "method": method,
-                "approximation": "laplace" if method == "map" else "none",
-                "mode": mode,
-                "seed": seed,
-                "task": problem.task.name,
-                **(
-                    {
-                        "loose_features": ", ".join(loose[0]),
-                        "loose_constraints": ", ".join(loose[1]),
-                    }
-                    if method == "nuts"
-                    else {}
-                ),
-            }
-        },
-    )
-
-
-def _posterior_stats(posterior, constraints) -> pd.DataFrame:
-    """q05, q95, r_hat, ess_bulk, ess_tail per (constraint, parameter), from ArviZ."""
-    import arviz as az
-
-    table = az.summary(posterior, ci_prob=0.9, ci_kind="eti", round_to="none")
-    rows = [f"{p}[{c}]" for c in constraints for p in PARAMETER_NAMES]
-    table = table.loc[rows]
-    return pd.DataFrame(
-        {
-            "q05": table["eti90_lb"].to_numpy(dtype=float),
-            "q95": table["eti90_ub"].to_numpy(dtype=float),
-            "r_hat": table["r_hat"].to_numpy(dtype=float),
-            "ess_bulk": table["ess_bulk"].to_numpy(dtype=float),
-            "ess_tail": table["ess_tail"].to_numpy(dtype=float),
-        }
-    )

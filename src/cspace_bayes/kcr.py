@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.likelihood import Layout, constraint_sd, whitened_residuals
+from cspace_bayes.posterior import covariance
 
 __all__ = ["KCRBound", "fisher_information", "kcr_bound"]
 
@@ -65,7 +66,7 @@ def _information(x, layout: Layout):
 
 def kcr_bound(layout: Layout, flat, length_scale: float) -> KCRBound:
     """The KCR bound at parameters ``flat`` (the truth, for a benchmark; an estimate otherwise)."""
-    cov = np.linalg.inv(fisher_information(layout, flat, length_scale))
+    cov = covariance(fisher_information(layout, flat, length_scale))
     sd = constraint_sd(layout, flat, cov)
     # The normal angle of each constraint is its edge's alpha.
     nv = len(layout.vertices)

@@ -26,6 +26,7 @@ from scipy.optimize import least_squares, minimize
 
 from cspace_bayes.likelihood import (
     Layout,
+    constraint_params,
     constraint_sd,
     likelihood_derivatives,
     log_likelihood,
@@ -33,10 +34,13 @@ from cspace_bayes.likelihood import (
 )
 
 __all__ = [
+    "LAPLACE_DRAWS",
     "Mode",
+    "covariance",
     "find_mode",
     "initial_flat",
     "laplace_cov",
+    "laplace_draws",
     "log_posterior",
     "log_prior",
     "saddle_free",
@@ -147,11 +151,34 @@ NEWTON_DECREMENT = 1e-12
 FOUND_DECREMENT = 1e-4
 
 
-def saddle_free(hessian, floor: float):
+def saddle_free(hessian, floor: float | None = None):
     """Eigen-decomposition of the Hessian with its curvatures flipped to their
-    absolute values and floored at ``floor``: a positive definite metric."""
+    absolute values and floored at ``floor``: a positive definite metric.
+
+    ``floor`` defaults to the largest curvature times the float64 epsilon, the
+    smallest that keeps the inverse finite. This is the one way from a Hessian to a
+    metric or a covariance in cspace_bayes (:func:`covariance`; the sampler's
+    whitening takes its square root).
+    """
     values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
-    return np.maximum(np.abs(values), floor), vectors
+    values = np.abs(values)
+    if floor is None:
+        floor = values.max() * np.finfo(np.float64).eps
+    return np.maximum(values, floor), vectors
+
+
+def covariance(hessian, floor: float | None = None) -> np.ndarray:
+    r"""The covariance :math:`|H|^{-1}` of a Hessian treated by :func:`saddle_free`.
+
+    Examples
+    --------
+    >>> covariance(np.array([[4.0, 0.0], [0.0, -0.25]]))  # the negative curvature flipped
+    array([[0.25, 0.  ],
+           [0.  , 4.  ]])
+    """
+    values, vectors = saddle_free(hessian, floor)
+    cov = (vectors / values) @ vectors.T
+    return 0.5 * (cov + cov.T)
 
 
 def _newton_step(gradient, hessian, floor: float):
@@ -322,9 +349,17 @@ def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
     absolute value, as in the saddle-free Newton step, so that the covariance is a
     valid one: an approximation, of a point that is only nearly a mode.
     """
-    values, vectors = np.linalg.eigh(0.5 * (mode.hessian + mode.hessian.T))
-    values = np.abs(values)
-    values = np.maximum(values, values.max() * np.finfo(np.float64).eps)
-    cov = (vectors / values) @ vectors.T
-    cov = 0.5 * (cov + cov.T)
+    cov = covariance(mode.hessian)
     return cov, constraint_sd(layout, mode.flat, cov)
+
+
+#: Draws of the Laplace approximation that ``map`` stores as its posterior.
+LAPLACE_DRAWS = 1000
+
+
+def laplace_draws(layout: Layout, flat, cov, *, seed: int, n: int = LAPLACE_DRAWS) -> np.ndarray:
+    """Draws (1, n, m, 5) of every constraint's parameters from N(mode, Laplace covariance)."""
+    rng = np.random.default_rng(seed)
+    flats = rng.multivariate_normal(flat, cov, size=n, method="eigh")
+    params = jax.vmap(lambda x: constraint_params(layout, x))(jnp.asarray(flats))
+    return np.array(params)[None]

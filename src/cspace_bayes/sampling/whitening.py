@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cspace_bayes.posterior import covariance as posterior_covariance
 from cspace_bayes.posterior import saddle_free
 from cspace_bayes.sampling.coordinates import Coordinates, Frame
 
@@ -29,9 +30,9 @@ def inverse_root(hessian, length_scale: float) -> np.ndarray:
 
 
 def covariance(hessian, length_scale: float) -> np.ndarray:
-    """The inverse of a Hessian, as :func:`inverse_root` treats it."""
-    root = inverse_root(hessian, length_scale)
-    return root @ root.T
+    """The inverse of a Hessian, as :func:`inverse_root` treats it
+    (:func:`cspace_bayes.posterior.covariance` with the prior's floor)."""
+    return posterior_covariance(hessian, 1.0 / length_scale**2)
 
 
 class Whitening(NamedTuple):
