@@ -84,7 +84,7 @@ def main():
         result = fit(
             problem,
             args.method,
-            mode=args.mode,
+            sharing=args.mode,
             seed=seed,
             chains=args.chains,
             draws=args.draws,

@@ -153,10 +153,18 @@ def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
         assert tree["posterior"].attrs["method"] == "map"
         assert tree["posterior"].sizes == {"chain": 1, "draw": 1000, "constraint": 10}
     truth = pd.read_csv(simulated / "truth.csv").set_index("constraint")
-    b10 = summary[summary.constraint == "b-10"].set_index("parameter")
-    # The widely visited floor is found to within 4 Laplace sds of the truth.
-    for p in "bcd":
-        assert abs(b10.loc[p, "mean"] - truth.loc["b-10", p]) < 4 * b10.loc[p, "sd"]
+    # Every constraint but the loose ones (g-5, c-13, c-15, whose posterior is a curved
+    # tube that the Laplace sds do not describe: docs/model.md) within 4 Laplace sds.
+    rows = summary.set_index(["constraint", "parameter"])
+    checked = 0
+    for name in truth.index:
+        own = rows.loc[name]
+        if own.loc[["b", "c", "d"], "sd"].max() > 0.05:
+            continue
+        for p in "bcd":
+            assert abs(own.loc[p, "mean"] - truth.loc[name, p]) < 4 * own.loc[p, "sd"], (name, p)
+        checked += 1
+    assert checked == 7
 
 
 @pytest.mark.slow

@@ -33,7 +33,6 @@ def test_tolerance_tighter_than_the_sd_asks_for_more_demonstration():
 
 
 @pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::UserWarning")  # ArviZ warns on so few draws
 def test_too_few_draws_is_not_converged_with_its_figures():
     # Tolerances far above the sds, so that only the convergence checks can fail.
     problem = with_tolerance(small_data(4), 0.2, angle=0.5)

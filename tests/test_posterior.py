@@ -112,7 +112,7 @@ def test_laplace_covariance_of_an_indefinite_hessian_flips_its_negative_curvatur
 @pytest.mark.parametrize("mode", ["joint", "independent"])
 def test_map_is_near_the_truth_with_honest_laplace_sd(mode):
     problem = small_data(1)
-    result = fit(problem, "map", mode=mode)
+    result = fit(problem, "map", sharing=mode)
     z = (result.params - TRUTH)[:, :3] / result.sd[:, :3]
     assert np.all(np.abs(z) < 4), z
     if mode == "joint":

@@ -76,7 +76,6 @@ def test_report_has_table_one_with_truth_flags_advice_and_figures(spindle_report
 
 
 @pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::UserWarning")  # ArviZ warns on so few draws
 def test_a_fit_that_did_not_converge_gets_rank_and_trace_plots(tmp_path):
     problem = with_tolerance(small_data(4), 0.2, angle=0.5)
     result = fit(problem, "nuts", chains=2, draws=30, warmup=30)

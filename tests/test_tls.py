@@ -79,5 +79,12 @@ def test_tls_is_poor_but_finite_on_noisy_data(spindle):
     # The widely visited floor b-10 is found to within 2 mm even by the baseline.
     b10 = result.params[problem.constraints.index("b-10")]
     np.testing.assert_allclose(b10[:3], truth.loc["b-10", ["b", "c", "d"]], atol=2e-3)
+    # The others that the paper's TLS can determine (docs/tls-baseline.md: RMSE over 20
+    # seeds of 2.5 mm for h-3, 18 mm for e-1, 142 mm for d-16), within about four of those;
+    # the rest are off by metres or more, as that page shows.
+    for name, bound in {"h-3": 0.01, "e-1": 0.08, "d-16": 0.6}.items():
+        params = result.params[problem.constraints.index(name), :3]
+        error = np.abs(params - truth.loc[name, ["b", "c", "d"]].to_numpy())
+        assert np.all(error < bound), (name, error)
     summary = result.summary()
     assert summary["sd"].isna().all() and summary["mean"].notna().all()

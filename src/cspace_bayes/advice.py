@@ -182,7 +182,7 @@ def advise(result, constraints) -> dict[str, Advice]:
     if not constraints or result.mode is None:
         return {}
     problem, task = result.problem, result.problem.task
-    layout = make_layout(problem, result.layout_mode)
+    layout = make_layout(problem, result.sharing)
     flat = np.asarray(result.mode.flat)
     info = fisher_information(layout, flat, task.length_scale)
     rate = data_rate(problem)

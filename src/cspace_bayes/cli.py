@@ -3,7 +3,7 @@
 ::
 
     cspace-bayes simulate spindle --out DIR [--seed N]
-    cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--mode joint|independent]
+    cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--sharing joint|independent]
         [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
         [--chain-method parallel|vectorized]
     cspace-bayes denoise TASK DATA --posterior RESULTS --out FILE [--draws N]
@@ -59,7 +59,16 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
     fit.add_argument("--out", required=True, type=Path, help="results folder to write")
     fit.add_argument("--method", choices=["tls", "map", "nuts"], default="nuts")
-    fit.add_argument("--mode", choices=["joint", "independent"], default="joint")
+    fit.add_argument(
+        "--sharing",
+        "--mode",  # its name before 2026-12-17, still accepted
+        dest="sharing",
+        choices=["joint", "independent"],
+        default="joint",
+        help="joint: constraints that name a feature share it, and every state's constraints "
+        "are fitted together; independent: each constraint on its own data set, as the paper "
+        "does (default: joint)",
+    )
     fit.add_argument("--seed", type=int, default=0)
     fit.add_argument("--chains", type=_positive_int, default=4)
     fit.add_argument("--draws", type=_positive_int, default=1000)
@@ -189,7 +198,7 @@ def _fit(args) -> int:
         result = fit(
             problem,
             method=args.method,
-            mode=args.mode,
+            sharing=args.sharing,
             seed=args.seed,
             chains=args.chains,
             draws=args.draws,

@@ -44,10 +44,12 @@ from cspace_bayes.sampling import run_nuts
 from cspace_bayes.search import search_mode
 from cspace_bayes.tls import fit_tls
 
-__all__ = ["METHODS", "MODES", "fit", "starting_estimates", "undetermined"]
+__all__ = ["METHODS", "SHARING", "fit", "starting_estimates", "undetermined"]
 
 METHODS = ("tls", "map", "nuts")
-MODES = ("joint", "independent")
+SHARING = ("joint", "independent")
+"""How constraints share features: ``joint`` (by name, every state's constraints together)
+or ``independent`` (each constraint on its own data set, as the paper does)."""
 
 
 def starting_estimates(problem: Problem) -> np.ndarray:
@@ -66,7 +68,7 @@ def fit(
     problem: Problem,
     method: str = "nuts",
     *,
-    mode: str = "joint",
+    sharing: str = "joint",
     seed: int = 0,
     chains: int = 4,
     draws: int = 1000,
@@ -82,9 +84,9 @@ def fit(
     problem : Problem
     method : {"tls", "map", "nuts"}
         ``tls`` is the paper's total least squares (each constraint on its own
-        data set, whatever ``mode`` says); ``map`` the posterior mode with
+        data set, whatever ``sharing`` says); ``map`` the posterior mode with
         Laplace standard deviations; ``nuts`` the full posterior.
-    mode : {"joint", "independent"}
+    sharing : {"joint", "independent"}
         ``joint`` shares features between constraints and uses every state's
         constraints together; ``independent`` fits each constraint on its own
         data set, as the paper does.
@@ -113,12 +115,12 @@ def fit(
     """
     if method not in METHODS:
         raise InputError(f"method {method!r} is unknown; use one of {', '.join(METHODS)}")
-    if mode not in MODES:
-        raise InputError(f"mode {mode!r} is unknown; use one of {', '.join(MODES)}")
+    if sharing not in SHARING:
+        raise InputError(f"sharing {sharing!r} is unknown; use one of {', '.join(SHARING)}")
     if method == "tls":
         return _finish(fit_tls(problem), [])
     length_scale = problem.task.length_scale
-    layout = make_layout(problem, mode)
+    layout = make_layout(problem, sharing)
     start = initial_flat(layout, starting_estimates(problem), length_scale)
     found, fitness, pairs = search_mode(layout, start, length_scale)
     issues = []  # (status code, warning class, message), in the order they were found
@@ -182,9 +184,9 @@ def fit(
             sd=sd,
             orientation=rules,
             stats=stats,
-            posterior=datatree(problem, draws_, None, method="map", mode=mode, seed=seed),
+            posterior=datatree(problem, draws_, None, method="map", sharing=sharing, seed=seed),
             mode=found,
-            layout_mode=mode,
+            sharing=sharing,
             state_fit=fitness,
             dependence=pairs,
         )
@@ -208,7 +210,7 @@ def fit(
         draws_,
         samples.stats,
         method="nuts",
-        mode=mode,
+        sharing=sharing,
         seed=seed,
         loose=(samples.loose_features, samples.loose_constraints),
     )
@@ -222,7 +224,7 @@ def fit(
         stats=stats,
         posterior=posterior,
         mode=found,
-        layout_mode=mode,
+        sharing=sharing,
         state_fit=fitness,
         dependence=pairs,
     )

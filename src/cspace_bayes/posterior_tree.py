@@ -11,7 +11,9 @@ from cspace_bayes.problem import Problem
 __all__ = ["datatree", "posterior_stats"]
 
 
-def datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: int, loose=((), ())):
+def datatree(
+    problem: Problem, draws, stats, *, method: str, sharing: str, seed: int, loose=((), ())
+):
     """The ArviZ DataTree of ``posterior.nc``: ``b c d e f``, dims (chain, draw, constraint).
 
     For ``map`` the "posterior" holds draws of the Laplace approximation (one
@@ -49,7 +51,7 @@ def datatree(problem: Problem, draws, stats, *, method: str, mode: str, seed: in
             "posterior": {
                 "method": method,
                 "approximation": "laplace" if method == "map" else "none",
-                "mode": mode,
+                "sharing": sharing,
                 "seed": seed,
                 "task": problem.task.name,
                 **(

@@ -146,7 +146,7 @@ def build_problem(task: Task, demos: Demonstrations) -> Problem:
     return problem
 
 
-def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Layout:
+def make_layout(problem: Problem, sharing: str = "joint", fast: bool = True) -> Layout:
     """Arrange ``problem`` for the likelihood (:func:`cspace_bayes.likelihood.arrange`),
     sharing features between constraints (``joint``) or not (``independent``).
 
@@ -160,14 +160,14 @@ def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Lay
     2
     """
     m = len(problem.constraints)
-    if mode == "joint":
+    if sharing == "joint":
         features = problem.features
         vertices = tuple(f for f in features if f.kind == "vertex")
         edges = tuple(f for f in features if f.kind == "edge")
         vertex_of = [vertices.index(features[k]) for k in problem.vertex_index]
         edge_of = [edges.index(features[k]) for k in problem.edge_index]
         groups = tuple(Group(problem.q[g.samples], g.constraints, g.label) for g in problem.groups)
-    elif mode == "independent":
+    elif sharing == "independent":
         specs = [problem.task.constraints[name] for name in problem.constraints]
         vertices = tuple(
             Feature(c.vertex.part, "vertex", f"{c.name}:{c.vertex.name}") for c in specs
@@ -179,7 +179,7 @@ def make_layout(problem: Problem, mode: str = "joint", fast: bool = True) -> Lay
             for k, name in enumerate(problem.constraints)
         )
     else:
-        raise ValueError(f"mode must be 'joint' or 'independent', not {mode!r}")
+        raise ValueError(f"sharing must be 'joint' or 'independent', not {sharing!r}")
     return arrange(
         problem.constraints,
         problem.models,

@@ -355,7 +355,7 @@ def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None =
     run = ""
     if results.posterior is not None:
         attrs = dict(results.posterior["posterior"].attrs)
-        run = ", ".join(f"{k} {attrs[k]}" for k in ("mode", "approximation") if k in attrs)
+        run = ", ".join(f"{k} {attrs[k]}" for k in ("sharing", "approximation") if k in attrs)
         if "sample_stats" in results.posterior.children:
             stats = results.posterior["sample_stats"]
             if "diverging" in stats:

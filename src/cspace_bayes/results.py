@@ -113,7 +113,7 @@ class FitResult:
     mode : object or None
         For ``map`` and ``nuts``, the posterior mode found on the way
         (:class:`cspace_bayes.posterior.Mode`).
-    layout_mode : str
+    sharing : str
         ``"joint"`` or ``"independent"``: how features were shared in the fit.
     state_fit : StateFit or None
         For ``map`` and ``nuts``, how well the mode explains each state's data
@@ -132,7 +132,7 @@ class FitResult:
     posterior: object | None = None
     flags: pd.DataFrame | None = field(default=None)
     mode: object | None = None
-    layout_mode: str = "joint"
+    sharing: str = "joint"
     state_fit: object | None = None  # cspace_bayes.misfit.StateFit
     dependence: object | None = None  # cspace_bayes.dependence.Dependence
     status: FitStatus = OK
