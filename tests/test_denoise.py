@@ -143,7 +143,9 @@ def test_load_results_returns_task_posterior_and_tables(fitted):
     _, result, _, loaded = fitted
     assert loaded.task.constraints.keys() == result.problem.task.constraints.keys()
     assert loaded.posterior["posterior"].attrs["method"] == "map"
-    assert list(loaded.summary.columns[:3]) == ["constraint", "parameter", "method"]
+    assert list(loaded.summary().columns[:3]) == ["constraint", "parameter", "method"]
+    pd.testing.assert_frame_equal(loaded.summary(), result.summary())
+    assert loaded.sharing == "joint" and loaded.method == "map"
     assert list(loaded.flags.columns) == ["constraint", "status", "reasons", "advice"]
 
 

@@ -65,7 +65,7 @@ def test_independent_mode_through_the_command_line_save_load_report_and_denoise(
     assert main([*args, "--out", str(out), "--method", "map", "--mode", "independent"]) == 0
     results = cb.load_results(out)
     assert results.posterior["posterior"].attrs["sharing"] == "independent"
-    summary = results.summary.set_index(["constraint", "parameter"])
+    summary = results.summary().set_index(["constraint", "parameter"])
     for name, params in FLOOR_WALL_TRUTH.items():
         for p, value in zip("bcd", params[:3], strict=False):
             row = summary.loc[(name, p)]

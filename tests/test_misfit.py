@@ -192,7 +192,7 @@ def test_a_wrong_contact_label_warns_and_flags_the_state():
     assert "does not explain" not in flags.loc["j-10", "reasons"]
     # In independent mode the groups are the constraints' data sets.
     with pytest.warns(MisfitWarning, match=r"does not explain the data set of b-10: mean"):
-        fit(problem, "map", mode="independent")
+        fit(problem, "map", sharing="independent")
 
 
 @pytest.mark.slow

@@ -263,7 +263,7 @@ def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
     with pytest.warns(UndeterminedWarning, match="the data do not determine b-8"):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*(ess|rhat|R-hat).*")
-            result = fit(problem, method, mode="independent", **settings)
+            result = fit(problem, method, sharing="independent", **settings)
     assert np.isfinite(result.params).all() and np.isfinite(result.sd).all()
     b8 = result.constraints.index("b-8")
     assert result.sd[b8, :3].max() > 0.1  # metres: the prior's scale, not a point value
@@ -305,7 +305,7 @@ def test_nuts_does_not_judge_determination_by_a_loose_blocks_spread(monkeypatch,
     problem = degenerate_data()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = fit(problem, "nuts", mode="independent", chains=2, draws=50)
+        result = fit(problem, "nuts", sharing="independent", chains=2, draws=50)
     said = [str(w.message) for w in caught if issubclass(w.category, UndeterminedWarning)]
     assert result.sd.max() < 1e-4  # the reported sds are the draws'
     if loose:

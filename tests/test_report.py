@@ -18,7 +18,8 @@ from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import InputError
 from cspace_bayes.fitting import fit
 from cspace_bayes.report import STATUS_COLOUR, load_truth, report_html, write_report
-from cspace_bayes.store import Results, load_results, save_results
+from cspace_bayes.results import FitResult
+from cspace_bayes.store import load_results, save_results
 from tests.test_diagnostics import with_tolerance
 from tests.test_posterior import small_data
 
@@ -35,7 +36,7 @@ def spindle_report(spindle, spindle_map, spindle_flags):
     _, result = spindle_map
     result = dataclasses.replace(result, flags=spindle_flags)
     truth = spindle.truth.set_index("constraint")
-    return result, report_html(Results.from_fit(result), result.problem, truth)
+    return result, report_html(result, truth)
 
 
 @pytest.mark.slow
@@ -83,7 +84,7 @@ def test_a_fit_that_did_not_converge_gets_rank_and_trace_plots(tmp_path):
     assert (result.flags.status == "not_converged").all()
     save_results(result, tmp_path / "R")
     results = load_results(tmp_path / "R")
-    page = report_html(results, results.problem())
+    page = report_html(results)
     for name, section in _sections(page).items():
         assert len(IMG.findall(section)) == 3, name  # residuals, rank, trace
     assert "divergent transitions" in page
@@ -176,25 +177,25 @@ def test_cli_report_errors_exit_2_with_one_line(tmp_path, capsys):
 @pytest.mark.slow
 def test_write_report_replaces_its_own_file_whole_and_a_users_only_by_force(tmp_path):
     result = fit(small_data(3), "tls")
-    results = Results.from_fit(result)
+    results = result  # write_report takes the fit itself
     out = tmp_path / "report.html"
-    write_report(results, result.problem, out)
+    write_report(results, out)
     first = out.read_text(encoding="utf-8")
-    write_report(results, result.problem, out)  # its own report: replaced
+    write_report(results, out)  # its own report: replaced
     assert out.read_text(encoding="utf-8").startswith("<!DOCTYPE html>") and first
     assert [p.name for p in tmp_path.iterdir()] == ["report.html"]
     mine = tmp_path / "mine.html"
     mine.write_text("my page")
     with pytest.raises(InputError, match="did not write it"):
-        write_report(results, result.problem, mine)
+        write_report(results, mine)
     assert mine.read_text() == "my page"
-    write_report(results, result.problem, mine, force=True)
+    write_report(results, mine, force=True)
     assert mine.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
 
 
 def test_results_without_an_estimate_of_a_fitted_constraint_are_refused():
     result = fit(small_data(3), "tls")
-    results = Results.from_fit(result)
-    partial = results._replace(summary=results.summary[results.summary.constraint != "b-10"])
+    summary = result.summary()
+    partial = summary[summary.constraint != "b-10"]
     with pytest.raises(InputError, match="the results have no estimate of b-10, which the data"):
-        report_html(partial, result.problem)
+        FitResult.from_tables(result.problem, partial, result.flags)

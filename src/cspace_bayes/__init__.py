@@ -28,7 +28,7 @@ FitStatus(code='ok', message='', codes=())
 >>> loaded = cb.load_results(out)
 >>> list(loaded.flags.columns)
 ['constraint', 'status', 'reasons', 'advice']
->>> cb.write_report(loaded, loaded.problem(), out / "report.html").name
+>>> cb.write_report(loaded, out / "report.html").name
 'report.html'
 """
 
@@ -68,7 +68,7 @@ from cspace_bayes.problem import Problem, build_problem  # noqa: E402
 from cspace_bayes.report import write_report  # noqa: E402
 from cspace_bayes.results import FitResult, FitStatus  # noqa: E402
 from cspace_bayes.simulate import simulate  # noqa: E402
-from cspace_bayes.store import Results, load_results, save_results  # noqa: E402
+from cspace_bayes.store import load_results, save_results  # noqa: E402
 from cspace_bayes.task import Constraint, Feature, Task, load_task  # noqa: E402
 from cspace_bayes.xla_flags import spread_over_cores  # noqa: E402
 
@@ -91,7 +91,6 @@ __all__ = [
     "MisfitWarning",
     "ModeNotFoundWarning",
     "Problem",
-    "Results",
     "Task",
     "UndeterminedWarning",
     "__version__",

@@ -184,7 +184,7 @@ def _fit(args) -> int:
     from cspace_bayes.outputs import check_folder_out, write_folder_atomically
     from cspace_bayes.problem import build_problem
     from cspace_bayes.report import write_report
-    from cspace_bayes.store import Results, write_results
+    from cspace_bayes.store import write_results
     from cspace_bayes.task import load_task
 
     inputs = (args.task, args.data)
@@ -218,7 +218,7 @@ def _fit(args) -> int:
     def write(folder):
         write_results(result, folder)
         if not args.no_report:
-            write_report(Results.from_fit(result), problem, folder / "report.html")
+            write_report(result, folder / "report.html")
 
     write_folder_atomically(args.out, "results", write, force=args.force, inputs=inputs)
     table = result.estimates()
@@ -244,10 +244,9 @@ def _report(args) -> int:
     out = args.out or args.results / "report.html"
     inputs = (args.truth, *_folder_files(args.results))
     check_file_out(out, ours=is_report_file, force=args.force, inputs=inputs)
-    results = load_results(args.results)
-    problem = results.problem()
-    truth = None if args.truth is None else load_truth(args.truth, problem.constraints)
-    out = write_report(results, problem, out, truth, force=args.force, inputs=inputs)
+    result = load_results(args.results)
+    truth = None if args.truth is None else load_truth(args.truth, result.constraints)
+    out = write_report(result, out, truth, force=args.force, inputs=inputs)
     print(f"wrote {out}")
     return 0
 

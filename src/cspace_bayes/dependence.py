@@ -7,20 +7,18 @@ a state nearly coincide, their gradients in q are nearly parallel at the data, t
 intersection runs off along the direction in which they differ, and the first-order
 distance is no longer a distance to anything: its limit as the two surfaces meet
 depends on the direction they come from, and the Hessian grows without bound. A
-mode search can stop at such a point. On 6 of noise seeds 0–39 of the simulated
-spindle it put vertex c on vertex d and edge 15 on edge 16 (c-15 and d-16, which
-share states 47 and 1, then one surface), with Hessian eigenvalues up to 4e17
-where a mode's largest are about 1e10; on seeds 12 and 16 a start at the truth
-reached modes that fit every state, with log posterior 1.0 lower and 12.1 higher
-than the stop (:func:`cspace_bayes.search.search_mode` searches again from there).
+mode search can stop at such a point, which is not a mode of the model;
+:func:`cspace_bayes.search.search_mode` searches again from there (examples on
+the simulated spindle: docs/lab/2026-12-model-record.md, "Pipeline", step 2).
 
 For each pair of constraints j, k of a state and each sample, let
 :math:`u_j = \Sigma^{1/2}\nabla_q\varphi_j / \lVert\Sigma^{1/2}\nabla_q\varphi_j\rVert`;
 the smaller singular value of :math:`[u_j; u_k]` is :math:`s = \sqrt{1 - |u_j^\top u_k|}`
 (about the angle between the surfaces over √2). The pair is **dependent** when the
-median of s over the state's samples is below :data:`DEPENDENT_SINGULAR`. Measured
-on the simulated spindle (noise seeds 0–39): 4.7e-5 to 1.3e-3 at the six stops, at
-least 2.9e-2 at every mode.
+median of s over the state's samples is below :data:`DEPENDENT_SINGULAR` (0.8° between
+the surfaces): far below what distinct contacts of one state give at a mode, and far
+above what two surfaces made one give (three and more orders of magnitude apart on
+the simulated spindle: docs/lab/2026-12-model-record.md).
 """
 
 from __future__ import annotations

@@ -133,12 +133,10 @@ def unexplained(table: StateFit) -> np.ndarray:
     small the excess.
 
     The mode search looks again at these, not only at the misfit ones: a local mode
-    can explain a state only a little worse than the noise does. On seed 15 of the
-    simulated spindle the first search left g-5 at a point 0.3 m and 60° from the
-    truth, with Laplace sds of 2.5 mm and state 29 (b-10, g-5) at a mean squared
-    distance of 1.30 over 240 samples (p = 7e-6): not misfit, yet 98 below the log
-    posterior of the mode that the truth leads to, which the grid's restart then
-    reached. Only states beyond :data:`MISFIT_RATIO` as well are called misfit.
+    can explain a state only a little worse than the noise does, yet lie far below
+    the highest mode (seed 15 of the simulated spindle:
+    docs/lab/2026-12-model-record.md, "Pipeline", step 2). Only states beyond
+    :data:`MISFIT_RATIO` as well are called misfit.
     """
     return np.asarray(table.p_value < MISFIT_P, dtype=bool)
 

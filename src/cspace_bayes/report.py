@@ -42,7 +42,7 @@ from cspace_bayes.outputs import (
     write_file_atomically,
 )
 from cspace_bayes.problem import Problem
-from cspace_bayes.store import Results
+from cspace_bayes.results import FitResult
 
 __all__ = ["load_truth", "report_html", "write_report"]
 
@@ -253,13 +253,15 @@ def _badge(status: str) -> str:
     return f'<span class="badge" style="background:{colour}">{html.escape(status)}</span>'
 
 
-def _table_one(results: Results, problem: Problem, truth) -> str:
+def _table_one(result: FitResult, truth) -> str:
+    problem = result.problem
+    summary = result.summary()
     names = problem.constraints
-    est = _estimates(results.summary, "mean", names)
-    sd = _estimates(results.summary, "sd", names)
-    lo = _estimates(results.summary, "q05", names)
-    hi = _estimates(results.summary, "q95", names)
-    status = results.flags.set_index("constraint")["status"]
+    est = _estimates(summary, "mean", names)
+    sd = _estimates(summary, "sd", names)
+    lo = _estimates(summary, "q05", names)
+    hi = _estimates(summary, "q95", names)
+    status = result.flags.set_index("constraint")["status"]
     head = "".join(f"<th>{p}</th>" for p in PARAMETER_NAMES)
     rows = []
     for m, name in enumerate(names):
@@ -296,15 +298,14 @@ def _flags_section(flags: pd.DataFrame) -> str:
     return "".join(items)
 
 
-def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None = None) -> str:
+def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
     """The report page of a fit.
 
     Parameters
     ----------
-    results : Results
-        A results folder as read by :func:`cspace_bayes.store.load_results`.
-    problem : Problem
-        The task and demonstrations that were fitted.
+    result : FitResult
+        A fit (with its flags), or a results folder read by
+        :func:`cspace_bayes.store.load_results`.
     truth : pandas.DataFrame, optional
         True ``b..f`` indexed by constraint (:func:`load_truth`), shown beside the
         estimates.
@@ -316,19 +317,14 @@ def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None =
     """
     from cspace_bayes.denoise import posterior_draws
 
+    problem = result.problem
     names = problem.constraints
-    missing = [n for n in names if n not in set(results.summary["constraint"])]
-    if missing:
-        raise InputError(
-            f"the results have no estimate of {', '.join(missing)}, which the data hold; "
-            "report the data the results were fitted to"
-        )
-    flags = results.flags.set_index("constraint")
-    method = str(results.summary["method"].iloc[0])
-    est = _estimates(results.summary, "mean", names)
+    flags = result.flags.set_index("constraint")
+    method = result.method
+    est = result.params
     draws = None
-    if results.posterior is not None:
-        post_names, all_draws = posterior_draws(results.posterior, BAND_DRAWS)
+    if result.posterior is not None:
+        post_names, all_draws = posterior_draws(result.posterior, BAND_DRAWS)
         draws = all_draws[:, [post_names.index(n) for n in names]]
 
     figures = []
@@ -337,11 +333,11 @@ def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None =
         band = None if draws is None else draws[:, m]
         true = None if truth is None else truth.loc[name].to_numpy()
         parts = [_png(residual_figure(problem, m, est[m], band, true))]
-        if results.posterior is not None and status == "needs_more_demonstration":
-            parts.append(_png(_arviz_figure("pair", results.posterior, name)))
-        if results.posterior is not None and status == "not_converged":
-            parts.append(_png(_arviz_figure("rank", results.posterior, name)))
-            parts.append(_png(_arviz_figure("trace", results.posterior, name)))
+        if result.posterior is not None and status == "needs_more_demonstration":
+            parts.append(_png(_arviz_figure("pair", result.posterior, name)))
+        if result.posterior is not None and status == "not_converged":
+            parts.append(_png(_arviz_figure("rank", result.posterior, name)))
+            parts.append(_png(_arviz_figure("trace", result.posterior, name)))
         figures.append(
             f"<section id='c-{html.escape(name)}'><h3>{html.escape(name)} {_badge(status)}</h3>"
             + "".join(parts)
@@ -353,11 +349,11 @@ def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None =
         f"{counts.get(s, 0)} {s}" for s in ("ok", "needs_more_demonstration", "not_converged")
     )
     run = ""
-    if results.posterior is not None:
-        attrs = dict(results.posterior["posterior"].attrs)
+    if result.posterior is not None:
+        attrs = dict(result.posterior["posterior"].attrs)
         run = ", ".join(f"{k} {attrs[k]}" for k in ("sharing", "approximation") if k in attrs)
-        if "sample_stats" in results.posterior.children:
-            stats = results.posterior["sample_stats"]
+        if "sample_stats" in result.posterior.children:
+            stats = result.posterior["sample_stats"]
             if "diverging" in stats:
                 run += f"; {int(stats['diverging'].sum())} divergent transitions"
             if "loose_diverging" in stats:
@@ -371,7 +367,7 @@ def report_html(results: Results, problem: Problem, truth: pd.DataFrame | None =
         if truth is not None
         else "No truth file was given (cspace-bayes report --truth FILE adds one)."
     )
-    task = results.task
+    task = problem.task
     when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
@@ -388,9 +384,9 @@ written {when}.</p>
 <p class="note">Lengths in metres. Each cell: estimate, ± standard deviation (two
 significant digits), 90 % interval.
 {truth_note}</p>
-{_table_one(results, problem, truth)}
+{_table_one(result, truth)}
 <h2>Flags and what to demonstrate next</h2>
-{_flags_section(results.flags)}
+{_flags_section(result.flags)}
 <h2>Each constraint's data on its surface</h2>
 <p class="note">Residual φ of every sample of the constraint's data set at the estimate
 (dots), against each configuration variable; the demonstrated range is shaded blue.
@@ -405,9 +401,7 @@ and trace plots.</p>
 """
 
 
-def write_report(
-    results: Results, problem: Problem, out, truth=None, *, force=False, inputs=()
-) -> Path:
+def write_report(result: FitResult, out, truth=None, *, force=False, inputs=()) -> Path:
     """Write :func:`report_html` to ``out`` atomically; returns the path.
 
     ``out`` must be new or a report of ours (:func:`is_report_file`); ``force``
@@ -419,13 +413,12 @@ def write_report(
     >>> import cspace_bayes as cb
     >>> from cspace_bayes.simulate import example_problem
     >>> result = cb.fit(example_problem(), "tls")
-    >>> results = cb.Results.from_fit(result)
-    >>> page = cb.write_report(results, result.problem, pathlib.Path(tempfile.mkdtemp()) / "r.html")
+    >>> page = cb.write_report(result, pathlib.Path(tempfile.mkdtemp()) / "r.html")
     >>> page.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
     True
     """
     check_file_out(out, ours=is_report_file, force=force, inputs=inputs)
-    page = report_html(results, problem, truth)
+    page = report_html(result, truth)
     return write_file_atomically(out, lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
 
 

@@ -137,6 +137,57 @@ class FitResult:
     dependence: object | None = None  # cspace_bayes.dependence.Dependence
     status: FitStatus = OK
 
+    @classmethod
+    def from_tables(
+        cls, problem: Problem, summary: pd.DataFrame, flags: pd.DataFrame, posterior=None
+    ) -> FitResult:
+        """The result that a results folder's tables describe (:func:`cspace_bayes.load_results`).
+
+        ``params``, ``sd`` and ``stats`` come from ``summary`` (one row per constraint of
+        ``problem`` and parameter), ``sharing`` from the posterior's attributes; what the
+        folder does not keep (the mode, the per-state tables, the status) is left at
+        its default.
+
+        Raises
+        ------
+        InputError
+            When ``summary`` has no row for a constraint that ``problem``'s data hold.
+        """
+        from cspace_bayes.errors import InputError
+
+        names = list(problem.constraints)
+        missing = [n for n in names if n not in set(summary["constraint"])]
+        if missing:
+            raise InputError(
+                f"the results have no estimate of {', '.join(missing)}, which the data hold; "
+                "use the data the results were fitted to"
+            )
+        rows = summary.set_index(["constraint", "parameter"])
+        index = pd.MultiIndex.from_product([names, list(PARAMETER_NAMES)])
+        rows = rows.reindex(index)
+
+        def column(name):
+            return rows[name].to_numpy(dtype=float)
+
+        sd = column("sd").reshape(-1, 5)
+        stats = pd.DataFrame({name: column(name) for name in SUMMARY_COLUMNS[5:]})
+        attrs = {} if posterior is None else dict(posterior["posterior"].attrs)
+        return cls(
+            method=str(summary["method"].iloc[0]),
+            problem=problem,
+            params=column("mean").reshape(-1, 5),
+            sd=None if np.isnan(sd).all() else sd,
+            stats=None if stats.isna().all().all() else stats,
+            posterior=posterior,
+            flags=flags,
+            sharing=str(attrs.get("sharing", "joint")),
+        )
+
+    @property
+    def task(self):
+        """The task that was fitted (``problem.task``)."""
+        return self.problem.task
+
     @property
     def constraints(self) -> tuple[str, ...]:
         """The constraint names, in the row order of :attr:`params`."""

@@ -66,18 +66,12 @@ def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, State
     dependent pair is not a mode of the model, whose first-order distance fails
     there (:mod:`cspace_bayes.dependence`), even where its log posterior is higher.
 
-    This catches a local mode left by a start far off: on seed 23 of the simulated
-    spindle FNS put j-3's vertex 3 m away and the mode found had it 12 m away, states
-    66 and 61 misfit (log posterior −6 671); the grid put it at (0.4, 0.0) m and the
-    search from there reached the mode that a start at the truth leads to (−4 605),
-    where the one from the prior's centre reached another local mode (−10 887). On
-    seed 88 it was the other way round (the grid's −4 802 against the centre's −4 799,
-    the truth's), since the poorly determined constraints' valleys hold local modes of
-    their own. (A restart from the mode found, with only the misfit features moved,
-    keeps the compromise that they have pulled their neighbours into.) On seeds 12
-    and 16 the first search stopped with c-15 and d-16 one surface; the grid's
-    restart of vertex c and edge 15 reached the mode that the truth leads to (−4 710.3
-    and −4 557.6), the centre's worse ones (−9 814, −39 406).
+    Why two restarts, and from ``start`` rather than from the mode found: the valleys
+    of poorly determined constraints hold local modes of their own, so neither the
+    grid's point nor the prior's centre always leads to the highest mode, and a
+    restart from the mode found keeps the compromise that the misfit features have
+    already pulled their neighbours into (the cases on the simulated spindle are in
+    docs/lab/2026-12-model-record.md, "Pipeline", step 2).
 
     Returns the mode, its :func:`~cspace_bayes.misfit.state_fit` table and its
     :func:`~cspace_bayes.dependence.dependence` table.

@@ -15,19 +15,17 @@ and, when written by ``cspace-bayes fit``, ``report.html``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import NamedTuple
 
 import pandas as pd
 
-from cspace_bayes.data import Demonstrations, load_demonstrations
+from cspace_bayes.data import load_demonstrations
 from cspace_bayes.errors import InputError
 from cspace_bayes.outputs import write_folder_atomically
-from cspace_bayes.problem import Problem, build_problem
+from cspace_bayes.problem import build_problem
 from cspace_bayes.results import FitResult
-from cspace_bayes.task import Task, load_task, task_to_toml
+from cspace_bayes.task import load_task, task_to_toml
 
 __all__ = [
-    "Results",
     "load_results",
     "save_results",
     "write_results",
@@ -74,45 +72,16 @@ def save_results(result: FitResult, out, *, force: bool = False) -> Path:
     )
 
 
-class Results(NamedTuple):
-    """A results folder read back: the task, the posterior (or ``None``), the tables, and
-    the demonstrations fitted (``None`` for a folder written before they were kept)."""
-
-    task: Task
-    posterior: object | None  # xarray.DataTree
-    summary: pd.DataFrame
-    flags: pd.DataFrame
-    demonstrations: Demonstrations | None = None
-
-    @classmethod
-    def from_fit(cls, result: FitResult) -> Results:
-        """What :func:`load_results` would read back from ``save_results(result, ...)``."""
-        return cls(
-            task=result.problem.task,
-            posterior=result.posterior,
-            summary=result.summary(),
-            flags=result.flags,
-            demonstrations=result.problem.demos,
-        )
-
-    def problem(self) -> Problem:
-        """The fitted problem, rebuilt from the folder's task and demonstrations."""
-        if self.demonstrations is None:
-            raise InputError(
-                f"{Path(self.task.source).parent}: the results folder has no demonstrations.csv "
-                "(older folders lack it); run cspace-bayes fit again to write it"
-            )
-        return build_problem(self.task, self.demonstrations)
-
-
-def load_results(folder) -> Results:
+def load_results(folder) -> FitResult:
     """Read a results folder written by ``cspace-bayes fit`` (or :func:`save_results`).
 
     Returns
     -------
-    Results
-        ``posterior`` is the DataTree of ``posterior.nc`` loaded into memory
-        (``None`` for ``tls``, which has no posterior).
+    FitResult
+        The fit as the folder describes it (:meth:`FitResult.from_tables`): the
+        problem rebuilt from the folder's task and demonstrations, the estimates and
+        the flags from its tables, and ``posterior`` the DataTree of ``posterior.nc``
+        loaded into memory (``None`` for ``tls``, which has no posterior).
 
     Raises
     ------
@@ -126,9 +95,9 @@ def load_results(folder) -> Results:
     >>> from cspace_bayes.simulate import example_problem
     >>> folder = pathlib.Path(tempfile.mkdtemp()) / "R"
     >>> out = cb.save_results(cb.fit(example_problem(), "tls"), folder)
-    >>> results = cb.load_results(out)
-    >>> results.posterior is None, results.problem().constraints  # tls has no posterior
-    (True, ('b-10', 'b-8'))
+    >>> result = cb.load_results(out)
+    >>> result.method, result.posterior is None, result.constraints  # tls has no posterior
+    ('tls', True, ('b-10', 'b-8'))
     """
     import xarray as xr
 
@@ -141,18 +110,20 @@ def load_results(folder) -> Results:
                 f"{folder}: {name} is missing, so this is not a complete results folder; "
                 "run cspace-bayes fit again with --out pointing here"
             )
+    if not (folder / "demonstrations.csv").exists():
+        raise InputError(
+            f"{folder}: the results folder has no demonstrations.csv (older folders lack it); "
+            "run cspace-bayes fit again to write it"
+        )
+    task = load_task(folder / "task.toml")
+    problem = build_problem(task, load_demonstrations(folder / "demonstrations.csv", task))
     posterior = None
     if (folder / "posterior.nc").exists():
         with xr.open_datatree(folder / "posterior.nc", engine="h5netcdf") as tree:
             posterior = tree.load()
-    task = load_task(folder / "task.toml")
-    demonstrations = None
-    if (folder / "demonstrations.csv").exists():
-        demonstrations = load_demonstrations(folder / "demonstrations.csv", task)
-    return Results(
-        task=task,
-        posterior=posterior,
-        summary=pd.read_csv(folder / "summary.csv"),
-        flags=pd.read_csv(folder / "flags.csv", keep_default_na=False),
-        demonstrations=demonstrations,
-    )
+    summary = pd.read_csv(folder / "summary.csv")
+    flags = pd.read_csv(folder / "flags.csv", keep_default_na=False)
+    try:
+        return FitResult.from_tables(problem, summary, flags, posterior)
+    except InputError as err:
+        raise InputError(f"{folder}: {err}") from None

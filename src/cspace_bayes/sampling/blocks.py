@@ -22,9 +22,11 @@ __all__ = ["LOOSE_RATIO", "loose_features", "profile_ratios", "split_blocks"]
 
 #: A feature is loose when the log density one Laplace sd from the mode along one of
 #: its principal directions, in the plain coordinates (the offset b itself, not the
-#: anchored s), falls by more than this many times the Gaussian's ½. On the
-#: simulated spindle (seeds 0–3, 23, 84) the features of g-5, c-13 and c-15 give
-#: 1.6e3 to 1.5e9 and every other feature 1 to 5.8.
+#: anchored s), falls by more than this many times the Gaussian's ½ (1 where the
+#: Laplace approximation holds). The ratios fall in two groups orders of magnitude
+#: apart, near-Gaussian features below 10 and tubes above 1e3 on the simulated
+#: spindle; 100 lies between (docs/lab/2026-12-model-record.md, "Pipeline", step 4).
+#: It was chosen on the spindle alone: the catalogue of random scenes is to check it.
 LOOSE_RATIO = 100.0
 
 

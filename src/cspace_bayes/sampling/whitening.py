@@ -18,11 +18,11 @@ __all__ = ["Whitening", "covariance", "inverse_root", "whitening", "y_from_z"]
 def inverse_root(hessian, length_scale: float) -> np.ndarray:
     r"""A square root :math:`M` of the inverse of a Hessian, :math:`M M^\top = H^{-1}`.
 
-    From the eigendecomposition, each curvature taken as its absolute value (as in the
-    saddle-free Newton step: a point short of the mode can hold a direction of negative
-    curvature, seed 12 of the simulated spindle one of −3e5) and floored at the
-    prior's 1/L², which bounds every length. No Cholesky factorisation: with
-    curvatures from 1 to 5e17 (that seed again) the inverse is not numerically
+    From :func:`cspace_bayes.posterior.saddle_free`: each curvature taken as its
+    absolute value (a point short of the mode can hold a direction of negative
+    curvature) and floored at the prior's 1/L², which bounds every length. No
+    Cholesky factorisation: where curvatures span many orders of magnitude (1 to 5e17
+    at a stop where two surfaces had become one) the inverse is not numerically
     positive definite, while its eigenvector form is exact.
     """
     values, vectors = saddle_free(hessian, 1.0 / length_scale**2)
