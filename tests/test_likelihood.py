@@ -125,7 +125,7 @@ def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
 def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(problem, truth):
     # I = Σ_i H_iᵀ (G_i Σ G_iᵀ)⁻¹ H_i written out per state with JAX's derivatives of φ,
     # against the Gram matrix of the held-covariance whitened residuals (both paths).
-    from cspace_bayes.likelihood import state_covariance, state_residual
+    from cspace_bayes.likelihood import noise_covariance, state_residual
 
     fast, general = make_layout(problem, "joint"), make_layout(problem, "joint", fast=False)
     flat = jnp.asarray(true_flat(fast, truth))
@@ -143,7 +143,9 @@ def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(problem, tr
             q = jnp.asarray(group.q)
             h = jax.vmap(jax.jacfwd(residual, argnums=1), (0, None))(q, flat)  # (n, k, P)
             g = jax.vmap(jax.jacfwd(residual, argnums=0), (0, None))(q, flat)  # (n, k, 4)
-            s = jnp.moveaxis(state_covariance(g, jnp.asarray(general.noise_var)), -1, 0)
+            s = jnp.moveaxis(
+                noise_covariance(jnp.moveaxis(g, 0, -1), jnp.asarray(general.noise_var)), -1, 0
+            )
             total += jnp.einsum("nkp,nkq->pq", h, jnp.linalg.solve(s, h))
         return total
 

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.kcr import fisher_information
-from cspace_bayes.likelihood import Layout, constraint_params
+from cspace_bayes.likelihood import Layout, constraint_params, noise_covariance
 from cspace_bayes.posterior import covariance
 from cspace_bayes.projection import project
 
@@ -94,12 +94,12 @@ def _segment_information(phi, flat, layout: Layout, q, weight, m):
     """Σ_i w_i h_i h_iᵀ / (g_i Σ g_iᵀ) over the samples ``q`` of constraint ``m`` (traced,
     so one compilation serves every constraint of a model and every path)."""
 
-    def residual(x, theta):
-        return phi(x, constraint_params(layout, theta)[m])
+    def residual(x, point):  # point: the flat parameter vector
+        return phi(x, constraint_params(layout, point)[m])
 
     h = jax.vmap(jax.grad(residual, argnums=1), (0, None))(q, flat)  # (n, P)
     g = jax.vmap(jax.grad(residual, argnums=0), (0, None))(q, flat)  # (n, 4)
-    s = jnp.sum(g**2 * jnp.asarray(layout.noise_var), axis=1)
+    s = noise_covariance(g.T[None], jnp.asarray(layout.noise_var))[0, 0]  # (n,)
     return jnp.einsum("np,nq,n->pq", h, h, weight / s)
 
 

@@ -46,6 +46,7 @@ __all__ = [
     "constraint_sd",
     "likelihood_derivatives",
     "log_likelihood",
+    "noise_covariance",
     "squared_distances",
     "state_gradients",
     "whitened_residuals",
@@ -273,9 +274,22 @@ def state_residual(phis, params):
     return residual
 
 
-def state_covariance(g, noise_var):
-    """:math:`G\\Sigma G^\\top` per sample, (k, k, n), from G (n, k, 4)."""
-    return jnp.einsum("nki,i,nli->kln", g, noise_var, g)
+def noise_covariance(g, noise_var):
+    r""":math:`G \Sigma G^\top` per sample: the covariance of k residuals to first order in
+    the noise, (k, k, n), from their gradients G (k, 4, n) in q (sample axis last) and
+    the noise variances :math:`\Sigma` (4,). The likelihood's two paths and the advice's
+    information use it; FNS's weight matrix (the same product for the linear form's
+    row, :mod:`cspace_bayes.fns`) keeps its own einsum for now, since this summation
+    order moves its starts by rounding and, through them, the spindle's map digits.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> g = np.array([[[1.0], [0.0], [2.0], [0.0]]])  # one residual, one sample
+    >>> noise_covariance(g, np.array([1.0, 1.0, 0.25, 1.0]))[:, :, 0]
+    array([[2.]])
+    """
+    return (g[:, None] * g[None, :] * noise_var[:, None]).sum(axis=2)
 
 
 def _whiten(r, s):
@@ -310,7 +324,7 @@ def _group_whitened(phis, q, params, noise_var, hold=False):
     residual = state_residual(phis, params)
     r = jax.vmap(residual)(q)  # (n, k)
     g = jax.vmap(jax.jacfwd(residual))(q)  # (n, k, 4)
-    return _whiten(r.T, _held(state_covariance(g, noise_var), hold))
+    return _whiten(r.T, _held(noise_covariance(jnp.moveaxis(g, 0, -1), noise_var), hold))
 
 
 def _sample_betas(batch: Batch, betas_t) -> list:
@@ -328,8 +342,7 @@ def _batch_whitened(batch: Batch, betas, noise_var, hold=False):
     """The same from the precomputed moments; ``betas`` as for :func:`_batch_gradients`."""
     r = jnp.stack([jnp.sum(batch.xi[j] * b, axis=0) for j, b in enumerate(betas)])
     g = _batch_gradients(batch, betas)
-    s = jnp.sum(g[:, None] * g[None, :] * noise_var[:, None], axis=2)  # (k, k, n)
-    return _whiten(r, _held(s, hold))
+    return _whiten(r, _held(noise_covariance(g, noise_var), hold))
 
 
 def _betas_t(layout: Layout, params):
