@@ -132,10 +132,10 @@ def _fmt(task, j, value):
 def _where(problem, m):
     """Where to demonstrate: the state where constraint m alone holds, else its largest state."""
     name = problem.constraints[m]
-    alone = [g for g in problem.groups if g.constraints == (m,)]
+    alone = [s for s in problem.states if s.constraints == (m,)]
     if alone:
         return f"with only {name} in contact (state {alone[0].label})"
-    states = [g for g in problem.groups if m in g.constraints]
+    states = [s for s in problem.states if m in s.constraints]
     label = max(states, key=lambda g: len(g.samples)).label
     return f"in contact on {name} (as in state {label}; the prediction counts {name} alone)"
 

@@ -18,12 +18,13 @@ from cspace_bayes.likelihood import Group, Layout, arrange
 from cspace_bayes.models import PARAMETER_NAMES, ConstraintModel, Feature
 from cspace_bayes.task import Task
 
-__all__ = ["Problem", "StateGroup", "build_problem", "make_layout"]
+__all__ = ["Problem", "StateSamples", "build_problem", "make_layout"]
 
 
 @dataclass(frozen=True)
-class StateGroup:
-    """The samples of one contact state.
+class StateSamples:
+    """The samples of one contact state, as indices (the likelihood's
+    :class:`~cspace_bayes.likelihood.Group` holds a group's configurations instead).
 
     Attributes
     ----------
@@ -56,7 +57,7 @@ class Problem:
         The distinct features of Ω*, vertices first.
     vertex_index, edge_index : numpy.ndarray of int
         For each constraint, the index of its vertex and its edge in ``features``.
-    groups : tuple of StateGroup
+    states : tuple of StateSamples
         One per contact state present in the data.
     noise_sd : numpy.ndarray, shape (4,)
         Noise sd of ``(y, z, theta, delta)`` (``delta``'s is 1 when no model uses it).
@@ -69,7 +70,7 @@ class Problem:
     features: tuple[Feature, ...]
     vertex_index: np.ndarray
     edge_index: np.ndarray
-    groups: tuple[StateGroup, ...]
+    states: tuple[StateSamples, ...]
     noise_sd: np.ndarray
 
     @property
@@ -80,13 +81,13 @@ class Problem:
     def data_set(self, constraint: int | str) -> np.ndarray:
         """Indices of the samples whose state holds ``constraint`` (sorted)."""
         m = self.constraints.index(constraint) if isinstance(constraint, str) else constraint
-        parts = [g.samples for g in self.groups if m in g.constraints]
+        parts = [s.samples for s in self.states if m in s.constraints]
         return np.sort(np.concatenate(parts))
 
     def states_of(self, constraint: int | str) -> tuple[str, ...]:
         """Labels of the states in the data set of ``constraint``."""
         m = self.constraints.index(constraint) if isinstance(constraint, str) else constraint
-        return tuple(g.label for g in self.groups if m in g.constraints)
+        return tuple(s.label for s in self.states if m in s.constraints)
 
 
 def build_problem(task: Task, demos: Demonstrations) -> Problem:
@@ -112,12 +113,12 @@ def build_problem(task: Task, demos: Demonstrations) -> Problem:
     constraints = tuple(name for name in task.constraints if name in used)
     index = {name: m for m, name in enumerate(constraints)}
 
-    groups = []
+    states = []
     for label in present:
         names = task.states[label]
         if names:
             samples = np.flatnonzero(state == label)
-            groups.append(StateGroup(label, samples, tuple(index[n] for n in names)))
+            states.append(StateSamples(label, samples, tuple(index[n] for n in names)))
 
     specs = [task.constraints[name] for name in constraints]
     features = tuple(dict.fromkeys([c.vertex for c in specs] + [c.edge for c in specs]))
@@ -131,7 +132,7 @@ def build_problem(task: Task, demos: Demonstrations) -> Problem:
         features=features,
         vertex_index=np.array([feature_index[c.vertex] for c in specs], dtype=np.int64),
         edge_index=np.array([feature_index[c.edge] for c in specs], dtype=np.int64),
-        groups=tuple(groups),
+        states=tuple(states),
         noise_sd=task.metric_noise_sd,
     )
     for m, name in enumerate(constraints):
@@ -166,7 +167,7 @@ def make_layout(problem: Problem, sharing: str = "joint", fast: bool = True) -> 
         edges = tuple(f for f in features if f.kind == "edge")
         vertex_of = [vertices.index(features[k]) for k in problem.vertex_index]
         edge_of = [edges.index(features[k]) for k in problem.edge_index]
-        groups = tuple(Group(problem.q[g.samples], g.constraints, g.label) for g in problem.groups)
+        groups = tuple(Group(problem.q[s.samples], s.constraints, s.label) for s in problem.states)
     elif sharing == "independent":
         specs = [problem.task.constraints[name] for name in problem.constraints]
         vertices = tuple(
