@@ -1,14 +1,12 @@
 """Marks for the docstring examples (pytest collects them from src with --doctest-modules).
 
-The examples that simulate the whole spindle task or fit the posterior mode take seconds
-to tens of seconds (most of it compilation), so they belong to the slow tier
+The examples that fit the posterior mode take several seconds (most of it
+compilation), so they belong to the slow tier
 (``pytest -m "not slow"`` leaves them out)."""
 
 import pytest
 
 SLOW_DOCTESTS = {
-    "cspace_bayes",
-    "cspace_bayes.simulate.simulate",
     "cspace_bayes.fitting.fit",
     "cspace_bayes.advice.advise",
     "cspace_bayes.denoise.denoise",

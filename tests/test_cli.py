@@ -66,6 +66,7 @@ def test_fit_tls_writes_summary_and_flags(simulated, tmp_path, capsys):
     flags = pd.read_csv(out / "flags.csv")
     assert tuple(flags.columns) == FLAG_COLUMNS
     assert flags.reasons.str.startswith("no check ran: method 'tls' gives no uncertainty").all()
+    assert (flags.status == "unchecked").all()  # never "ok": no check ran
     printed = capsys.readouterr().out
     assert "b-10" in printed and "tls estimates of 10 constraints" in printed
     # The same seed and data give the same file.

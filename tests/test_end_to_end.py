@@ -145,3 +145,34 @@ def test_argument_errors_exit_2_with_a_message(argv, needle, tmp_path, monkeypat
     err = capsys.readouterr().err
     assert needle in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_version_and_help_with_every_default(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"cspace-bayes {version('cspace-bayes')}"
+    with pytest.raises(SystemExit):
+        main(["fit", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for default in ("(default: nuts)", "(default: joint)", "(default: 4)", "(default: 1000)"):
+        assert default in text, default
+    assert "(default: None)" not in text and "(default: False)" not in text
+
+
+def test_the_printed_table_has_sds_intervals_and_statuses(tmp_path, capsys):
+    sim = simulate_floor_wall(seed=8)
+    (tmp_path / "task.toml").write_text(task_to_toml(sim.task), encoding="utf-8")
+    sim.demonstrations.to_csv(tmp_path / "data.csv", index=False)
+    args = ["fit", str(tmp_path / "task.toml"), str(tmp_path / "data.csv")]
+    assert main([*args, "--out", str(tmp_path / "R"), "--method", "map", "--no-report"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    header = lines[1].split()
+    assert header == ["constraint", "parameter", "mean", "sd", "q05", "q95", "status"]
+    rows = [line.split() for line in lines[2:12]]
+    assert [row[0] for row in rows[::5]] == ["b-10", "b-8"]
+    first = rows[0]  # b-10's b: mean, sd and interval around it, then the status
+    mean, sd, q05, q95 = map(float, first[2:6])
+    assert sd > 0 and q05 < mean < q95 and first[6] == "needs_more_demonstration"

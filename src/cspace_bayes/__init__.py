@@ -12,11 +12,12 @@ modules behind it.
 
 Examples
 --------
-Simulate the spindle task, fit it with the paper's TLS, save, load and report:
+Simulate a small scene (``"spindle"`` is the paper's task), fit it with the paper's
+TLS, save, load and report:
 
 >>> import tempfile, pathlib
 >>> import cspace_bayes as cb
->>> sim = cb.simulate("spindle", seed=0)
+>>> sim = cb.simulate("floor-wall", seed=0)
 >>> demos = cb.demonstrations_from_frame(sim.demonstrations, sim.task)
 >>> problem = cb.build_problem(sim.task, demos)
 >>> result = cb.fit(problem, "tls")

@@ -41,24 +41,55 @@ _FORCE_HELP = (
 )
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Help that states each option's default, where it has one worth stating."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("cspace-bayes")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cspace-bayes",
         description="Estimate configuration-space (C-surface) models from demonstrations.",
     )
+    parser.add_argument("--version", action="version", version=f"cspace-bayes {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
+    defaults = {"formatter_class": _DefaultsFormatter}
 
-    sim = sub.add_parser("simulate", help="write a simulated task, its data and its truth")
+    sim = sub.add_parser(
+        "simulate", help="write a simulated task, its data and its truth", **defaults
+    )
     sim.add_argument("scene", choices=["spindle"], help="the scene to simulate")
     sim.add_argument("--out", required=True, type=Path, help="folder to write")
     sim.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
     sim.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
-    fit = sub.add_parser("fit", help="fit every constraint of a task to demonstration data")
+    fit = sub.add_parser(
+        "fit", help="fit every constraint of a task to demonstration data", **defaults
+    )
     fit.add_argument("task", type=Path, help="the task file (TOML)")
     fit.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
     fit.add_argument("--out", required=True, type=Path, help="results folder to write")
-    fit.add_argument("--method", choices=["tls", "map", "nuts"], default="nuts")
+    fit.add_argument(
+        "--method",
+        choices=["tls", "map", "nuts"],
+        default="nuts",
+        help="tls: the paper's total least squares, no uncertainty; map: the posterior mode "
+        "with Laplace sds (about a minute on the spindle); nuts: the full posterior with "
+        "numpyro's NUTS (a few minutes)",
+    )
     fit.add_argument(
         "--sharing",
         "--mode",  # its name before 2026-12-17, still accepted
@@ -67,39 +98,43 @@ def _parser() -> argparse.ArgumentParser:
         default="joint",
         help="joint: constraints that name a feature share it, and every state's constraints "
         "are fitted together; independent: each constraint on its own data set, as the paper "
-        "does (default: joint)",
+        "does",
     )
-    fit.add_argument("--seed", type=int, default=0)
-    fit.add_argument("--chains", type=_positive_int, default=4)
-    fit.add_argument("--draws", type=_positive_int, default=1000)
-    fit.add_argument("--warmup", type=_positive_int, default=1000)
+    fit.add_argument("--seed", type=int, default=0, help="seed of NUTS and of map's Laplace draws")
+    fit.add_argument("--chains", type=_positive_int, default=4, help="NUTS chains")
+    fit.add_argument("--draws", type=_positive_int, default=1000, help="NUTS draws per chain")
+    fit.add_argument(
+        "--warmup", type=_positive_int, default=1000, help="NUTS warm-up iterations per chain"
+    )
     fit.add_argument(
         "--max-tree-depth",
         type=_positive_int,
         default=10,
-        help="NUTS trajectories stop at 2**depth leapfrog steps (default 10, numpyro's; "
+        help="NUTS trajectories stop at 2**depth leapfrog steps (numpyro's default; "
         "the block of loose features, if any, at most 7: see docs/model.md)",
     )
     fit.add_argument(
         "--chain-method",
         choices=["parallel", "vectorized"],
         default="parallel",
-        help="spread NUTS chains over the CPU cores, those on one core in lockstep "
-        "(default), or run every chain in lockstep on one core (see docs/model.md)",
+        help="parallel: spread NUTS chains over the CPU cores, those on one core in "
+        "lockstep; vectorized: every chain in lockstep on one core (see docs/model.md)",
     )
     fit.add_argument(
         "--no-report", action="store_true", help="do not write report.html into the folder"
     )
     fit.add_argument("--force", action="store_true", help=_FORCE_HELP)
-    rep = sub.add_parser("report", help="write the HTML report of a results folder")
+    rep = sub.add_parser("report", help="write the HTML report of a results folder", **defaults)
     rep.add_argument("results", type=Path, help="results folder of cspace-bayes fit")
     rep.add_argument(
         "--truth", type=Path, help="true parameters (truth.csv) to show beside the estimates"
     )
-    rep.add_argument("--out", type=Path, help="file to write (default RESULTS/report.html)")
+    rep.add_argument("--out", type=Path, help="file to write (RESULTS/report.html if not given)")
     rep.add_argument("--force", action="store_true", help=_FORCE_HELP)
     den = sub.add_parser(
-        "denoise", help="project demonstrations onto the fitted C-surfaces, with uncertainty"
+        "denoise",
+        help="project demonstrations onto the fitted C-surfaces, with uncertainty",
+        **defaults,
     )
     den.add_argument("task", type=Path, help="the task file (TOML)")
     den.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
@@ -114,7 +149,7 @@ def _parser() -> argparse.ArgumentParser:
         "--max-distance",
         type=float,
         default=5.0,
-        help="mark samples moved further than this many noise sds as 'far' (default 5)",
+        help="mark samples moved further than this many noise sds as 'far'",
     )
     den.add_argument("--force", action="store_true", help=_FORCE_HELP)
     return parser
@@ -221,12 +256,14 @@ def _fit(args) -> int:
             write_report(result, folder / "report.html")
 
     write_folder_atomically(args.out, "results", write, force=args.force, inputs=inputs)
-    table = result.estimates()
-    flags = result.flags.set_index("constraint")["status"]
-    table["status"] = flags.reindex(table.index)
+    table = _printed_table(result)
     with _pandas_print_options():
-        print(f"{result.method} estimates of {len(table)} constraints ({len(demos)} samples):")
-        print(table.to_string(float_format=lambda v: f"{v:9.4f}"))
+        print(
+            f"{result.method} estimates of {len(result.constraints)} constraints "
+            f"({len(demos)} samples; metres, the normal (e, f) a unit vector; sd and the 90 % "
+            "interval where the method gives them):"
+        )
+        print(table.to_string(index=False, na_rep="", float_format=lambda v: f"{v:9.4f}"))
     written = ", ".join(
         ["summary.csv", "flags.csv", "task.toml", "demonstrations.csv"]
         + (["posterior.nc"] if result.posterior is not None else [])
@@ -249,6 +286,16 @@ def _report(args) -> int:
     out = write_report(result, out, truth, force=args.force, inputs=inputs)
     print(f"wrote {out}")
     return 0
+
+
+def _printed_table(result):
+    """One row per (constraint, parameter): mean, sd, q05, q95, and the constraint's
+    status on its first row."""
+    table = result.summary()[["constraint", "parameter", "mean", "sd", "q05", "q95"]]
+    status = result.flags.set_index("constraint")["status"]
+    first = table.parameter == "b"
+    table = table.assign(status=table.constraint.map(status).where(first, ""))
+    return table.assign(constraint=table.constraint.where(first, ""))
 
 
 def _folder_files(folder: Path) -> list[Path]:

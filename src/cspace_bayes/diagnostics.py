@@ -20,7 +20,9 @@ Three kinds of check give each constraint a status (``flags.csv``):
 
 A constraint failing a determination check is ``needs_more_demonstration`` (more
 data is the fix; convergence and fit figures are listed in its reasons too), else
-one failing a convergence or a fit check is ``not_converged``, else ``ok``.
+one failing a convergence or a fit check is ``not_converged``, else ``ok``. A
+``tls`` fit gives no uncertainty, so no check runs: its constraints are
+``unchecked`` (never ``ok``, which would claim what no check showed).
 ``reasons`` also gives the range of every configuration variable over the
 constraint's data set, and ``advice`` what to demonstrate next
 (:mod:`cspace_bayes.advice`).
@@ -141,7 +143,7 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     >>> from cspace_bayes.simulate import example_problem
     >>> flags = cb.check(cb.fit(example_problem(), "tls"))
     >>> flags[["constraint", "status"]].values.tolist()
-    [['b-10', 'ok'], ['b-8', 'ok']]
+    [['b-10', 'unchecked'], ['b-8', 'unchecked']]
     >>> flags.reasons[0].split(";")[0]
     "no check ran: method 'tls' gives no uncertainty"
     """
@@ -183,7 +185,7 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
                     unconverged.append(f"ess({p}) = {ess:.0f} < {ESS_MIN}")
         unconverged += _misfits(result, m) + _dependents(result, m)
         if result.sd is None:
-            status, reasons = "ok", ["no check ran: method 'tls' gives no uncertainty"]
+            status, reasons = "unchecked", ["no check ran: method 'tls' gives no uncertainty"]
         elif undetermined:
             status, reasons = "needs_more_demonstration", undetermined + unconverged
         elif unconverged:

@@ -50,6 +50,7 @@ STATUS_COLOUR = {
     "ok": "#1a7f37",
     "needs_more_demonstration": "#b35900",
     "not_converged": "#c62828",
+    "unchecked": "#6e6e6e",
 }
 VARIABLES = COORDINATE_NAMES
 #: Display unit per configuration variable: name and factor from the internal unit.
@@ -346,7 +347,7 @@ def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
 
     counts = flags["status"].value_counts()
     overview = ", ".join(
-        f"{counts.get(s, 0)} {s}" for s in ("ok", "needs_more_demonstration", "not_converged")
+        f"{counts.get(s, 0)} {s}" for s in STATUS_COLOUR if counts.get(s, 0) or s != "unchecked"
     )
     run = ""
     if result.posterior is not None:

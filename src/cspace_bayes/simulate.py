@@ -518,9 +518,11 @@ def simulate(scene: str = "spindle", *, seed: int = 0) -> SimulatedTask:
 
     Examples
     --------
-    >>> sim = simulate("spindle", seed=0)
-    >>> sorted(sim.task.constraints)[:3], len(sim.demonstrations) > 5000
-    (['b-10', 'b-8', 'c-13'], True)
+    >>> sim = simulate("floor-wall", seed=0)  # "spindle" takes about 10 s
+    >>> sorted(sim.task.constraints), len(sim.demonstrations)
+    (['b-10', 'b-8'], 324)
+    >>> sim.truth.set_index("constraint").loc["b-8", ["b", "e", "f"]].tolist()
+    [-0.12, 1.0, 0.0]
     """
     if scene not in SCENES:
         from cspace_bayes.errors import InputError
