@@ -28,15 +28,9 @@ from cspace_bayes.errors import (
 )
 from cspace_bayes.fns import fns_params
 from cspace_bayes.likelihood import constraint_params
-from cspace_bayes.misfit import (
-    misfit_text,
-)
+from cspace_bayes.misfit import misfit_text
 from cspace_bayes.orientation import flip, orient_all
-from cspace_bayes.posterior import (
-    initial_flat,
-    laplace_cov,
-    laplace_draws,
-)
+from cspace_bayes.posterior import initial_flat, laplace_cov, laplace_draws
 from cspace_bayes.posterior_tree import datatree, posterior_stats
 from cspace_bayes.problem import Problem, make_layout
 from cspace_bayes.results import FitResult, fit_status

@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
+from cspace_bayes.errors import InputError
 from cspace_bayes.models import PARAMETER_NAMES
 from cspace_bayes.problem import Problem
 
@@ -153,8 +154,6 @@ class FitResult:
         InputError
             When ``summary`` has no row for a constraint that ``problem``'s data hold.
         """
-        from cspace_bayes.errors import InputError
-
         names = list(problem.constraints)
         missing = [n for n in names if n not in set(summary["constraint"])]
         if missing:
