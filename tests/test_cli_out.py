@@ -1,5 +1,7 @@
 """``--out`` of every command: never a user's file lost, one message, exit 2, nothing written."""
 
+import shutil
+
 import pandas as pd
 import pytest
 
@@ -178,3 +180,15 @@ def test_report_writes_into_its_results_folder_and_again(map_results, capsys):
     assert main(["report", str(map_results)]) == 0
     assert main(["report", str(map_results)]) == 0  # its own report.html is replaced
     assert (map_results / "report.html").read_text().startswith("<!DOCTYPE html>")
+
+
+@pytest.mark.slow
+def test_denoise_reads_only_the_posterior_of_the_results_folder(
+    project, map_results, tmp_path, capsys
+):
+    # A folder written before demonstrations.csv was kept: denoise needs posterior.nc alone.
+    old = tmp_path / "old"
+    shutil.copytree(map_results, old)
+    (old / "demonstrations.csv").unlink()
+    assert main(_denoise(project, old, tmp_path / "clean.csv")) == 0
+    assert len(pd.read_csv(tmp_path / "clean.csv")) == len(pd.read_csv(project / "data.csv"))

@@ -159,22 +159,22 @@ def _denoise(args) -> int:
     from cspace_bayes.data import load_demonstrations
     from cspace_bayes.denoise import check_denoised_out, denoise, write_denoised
     from cspace_bayes.errors import InputError
-    from cspace_bayes.store import load_results
+    from cspace_bayes.store import load_posterior
     from cspace_bayes.task import load_task
 
     inputs = (args.task, args.data, *_folder_files(args.posterior))
     check_denoised_out(args.out, force=args.force, inputs=inputs)  # before the projections
     task = load_task(args.task)
     demos = load_demonstrations(args.data, task)
-    results = load_results(args.posterior)
-    if results.posterior is None:
+    posterior = load_posterior(args.posterior)
+    if posterior is None:
         raise InputError(
             f"{args.posterior}: has no posterior.nc (a tls fit has no posterior); fit with "
             "--method map or nuts"
         )
     try:
         table, result = denoise(
-            task, demos, results.posterior, n_draws=args.draws, max_distance=args.max_distance
+            task, demos, posterior, n_draws=args.draws, max_distance=args.max_distance
         )
     except InputError as err:
         raise InputError(f"{args.data}: {err}") from None

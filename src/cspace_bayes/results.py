@@ -155,7 +155,8 @@ class FitResult:
             When ``summary`` has no row for a constraint that ``problem``'s data hold.
         """
         names = list(problem.constraints)
-        missing = [n for n in names if n not in set(summary["constraint"])]
+        present = set(summary["constraint"])
+        missing = [n for n in names if n not in present]
         if missing:
             raise InputError(
                 f"the results have no estimate of {', '.join(missing)}, which the data hold; "

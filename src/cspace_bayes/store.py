@@ -26,6 +26,7 @@ from cspace_bayes.results import FitResult
 from cspace_bayes.task import load_task, task_to_toml
 
 __all__ = [
+    "load_posterior",
     "load_results",
     "save_results",
     "write_results",
@@ -72,6 +73,31 @@ def save_results(result: FitResult, out, *, force: bool = False) -> Path:
     )
 
 
+def _results_folder(folder) -> Path:
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such results folder; give the --out folder of a fit")
+    return folder
+
+
+def load_posterior(folder):
+    """The DataTree of a results folder's ``posterior.nc``, loaded into memory, or ``None``
+    where it has none (a ``tls`` fit). Only that file is read (denoising needs no more).
+
+    Raises
+    ------
+    InputError
+        When the folder does not exist.
+    """
+    import xarray as xr
+
+    path = _results_folder(folder) / "posterior.nc"
+    if not path.exists():
+        return None
+    with xr.open_datatree(path, engine="h5netcdf") as tree:
+        return tree.load()
+
+
 def load_results(folder) -> FitResult:
     """Read a results folder written by ``cspace-bayes fit`` (or :func:`save_results`).
 
@@ -99,11 +125,7 @@ def load_results(folder) -> FitResult:
     >>> result.method, result.posterior is None, result.constraints  # tls has no posterior
     ('tls', True, ('b-10', 'b-8'))
     """
-    import xarray as xr
-
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError(f"{folder}: no such results folder; give the --out folder of a fit")
+    folder = _results_folder(folder)
     for name in ("summary.csv", "flags.csv", "task.toml"):
         if not (folder / name).exists():
             raise InputError(
@@ -117,10 +139,7 @@ def load_results(folder) -> FitResult:
         )
     task = load_task(folder / "task.toml")
     problem = build_problem(task, load_demonstrations(folder / "demonstrations.csv", task))
-    posterior = None
-    if (folder / "posterior.nc").exists():
-        with xr.open_datatree(folder / "posterior.nc", engine="h5netcdf") as tree:
-            posterior = tree.load()
+    posterior = load_posterior(folder)
     summary = pd.read_csv(folder / "summary.csv")
     flags = pd.read_csv(folder / "flags.csv", keep_default_na=False)
     try:
