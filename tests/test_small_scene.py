@@ -2,6 +2,7 @@
 samples): the KCR bound, FNS, the projection, the advice, denoising and the report, each
 on a problem of its own size, with no whole scene fitted."""
 
+import dataclasses
 import math
 
 import jax
@@ -125,3 +126,12 @@ def test_the_report_has_table_one_figures_and_flags_for_each_constraint(map_fit)
         assert f">{name}<" in page
     assert page.count("<img") >= 2 * 2  # residuals and a pair plot per flagged constraint
     assert "needs_more_demonstration" in page and "vary theta" in page
+
+
+def test_a_one_chain_posterior_that_did_not_converge_says_why_it_has_no_rank_plot(map_fit):
+    # map's posterior is one chain of Laplace draws; rank and trace plots need two or more
+    # (arviz-plots raises on one), so the report leaves them out with a sentence.
+    flags = map_fit.flags.assign(status="not_converged")
+    page = report_html(dataclasses.replace(map_fit, flags=flags))
+    assert page.count("Rank and trace plots compare chains") == 2
+    assert page.count("<img") == 2  # the residual figures only

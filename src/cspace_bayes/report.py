@@ -53,6 +53,11 @@ STATUS_COLOUR = {
     "unchecked": "#6e6e6e",
 }
 VARIABLES = COORDINATE_NAMES
+#: Said in place of the rank and trace plots, which compare chains, for a posterior of one.
+ONE_CHAIN_NOTE = (
+    "<p class='note'>Rank and trace plots compare chains; this posterior has one chain "
+    "(map's Laplace draws), so they are left out. Fit with --method nuts for them.</p>"
+)
 #: Display unit per configuration variable: name and factor from the internal unit.
 DISPLAY = {"y": ("mm", 1e3), "z": ("mm", 1e3), "theta": ("°", 180 / math.pi), "delta": ("mm", 1e3)}
 #: The sweep of a residual figure reaches this share of the demonstrated span (or of
@@ -337,8 +342,11 @@ def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
         if result.posterior is not None and status == "needs_more_demonstration":
             parts.append(_png(_arviz_figure("pair", result.posterior, name)))
         if result.posterior is not None and status == "not_converged":
-            parts.append(_png(_arviz_figure("rank", result.posterior, name)))
-            parts.append(_png(_arviz_figure("trace", result.posterior, name)))
+            if result.posterior["posterior"].sizes["chain"] >= 2:
+                parts.append(_png(_arviz_figure("rank", result.posterior, name)))
+                parts.append(_png(_arviz_figure("trace", result.posterior, name)))
+            else:
+                parts.append(ONE_CHAIN_NOTE)
         figures.append(
             f"<section id='c-{html.escape(name)}'><h3>{html.escape(name)} {_badge(status)}</h3>"
             + "".join(parts)
