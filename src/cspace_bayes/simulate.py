@@ -56,6 +56,7 @@ __all__ = [
     "example_problem",
     "floor_wall_task",
     "measure",
+    "scene_task",
     "simulate",
     "simulate_floor_wall",
     "simulate_spindle",
@@ -282,27 +283,39 @@ class SimulatedTask(NamedTuple):
     true_q: np.ndarray
 
 
-def spindle_task(scene: Scene = SPINDLE_SCENE) -> Task:
-    """The task file content of a scene: Polhemus-like noise, 2 mm and 1° tolerances."""
+def scene_task(
+    scene: Scene, name: str, source: str | None = None, length_scale: float | None = None
+) -> Task:
+    """The task file content of a scene: Polhemus-like noise, 2 mm and 1° tolerances.
+
+    ``source`` (what error messages name) defaults to ``<simulated NAME>``.
+    """
     constraints = {}
-    for name, (model_name, vertex, edge) in scene.constraints.items():
+    for constraint, (model_name, vertex, edge) in scene.constraints.items():
         model = MODELS[model_name]
-        constraints[name] = Constraint(
-            name,
+        constraints[constraint] = Constraint(
+            constraint,
             model,
             Feature(model.vertex_part, "vertex", vertex),
             Feature(model.edge_part, "edge", edge),
         )
+    extra = {} if length_scale is None else {"length_scale": length_scale}
     return Task(
-        name="spindle-insertion",
+        name=name,
         angle_unit="rad",
         noise_sd=np.array(NOISE_SD),
         tolerance_length=0.002,
         tolerance_angle=math.radians(1.0),
         constraints=constraints,
         states={k: tuple(v) for k, v in scene.states.items()},
-        source="<simulated spindle>",
+        source=f"<simulated {name}>" if source is None else source,
+        **extra,
     )
+
+
+def spindle_task(scene: Scene = SPINDLE_SCENE) -> Task:
+    """The task file content of the spindle scene (:func:`scene_task`)."""
+    return scene_task(scene, "spindle-insertion", "<simulated spindle>")
 
 
 _PHIS = tuple(model.phi for model in MODELS.values())
@@ -436,31 +449,23 @@ def measure(paths: TruePaths, seed: int, scene: Scene = SPINDLE_SCENE) -> Simula
 SCENES = ("spindle", "floor-wall")
 """The scenes :func:`simulate` knows."""
 
-#: The floor-wall scene's two constraints (b, c, d, e, f): a body vertex (0.1, -0.011) on
-#: a floor at height 0.2, then the same vertex against a wall at y = -0.12.
+#: The floor-wall scene: a body vertex b at (0.1, -0.011) on a floor at height 0.2 (edge
+#: 10), then the same vertex against a wall at y = -0.12 (edge 8).
+FLOOR_WALL_SCENE = Scene(
+    vertices={"b": (0.1, -0.011)},
+    edges={"10": (0.2, 0.0, 1.0), "8": (-0.12, 1.0, 0.0)},
+    constraints={"b-10": ("body_vertex_edge", "b", "10"), "b-8": ("body_vertex_edge", "b", "8")},
+    states={"2": [], "8": ["b-10"], "9": ["b-8"], "28": ["b-10", "b-8"]},
+)
+#: Its constraints' true (b, c, d, e, f).
 FLOOR_WALL_TRUTH = {
-    "b-10": (0.2, 0.1, -0.011, 0.0, 1.0),
-    "b-8": (-0.12, 0.1, -0.011, 1.0, 0.0),
+    name: tuple(FLOOR_WALL_SCENE.params(name)) for name in FLOOR_WALL_SCENE.constraints
 }
 
 
 def floor_wall_task(length_scale: float = 1.0) -> Task:
     """The task of the floor-wall scene: one body vertex ``b`` on edges ``10`` and ``8``."""
-    model = MODELS["body_vertex_edge"]
-    vertex = Feature("body", "vertex", "b")
-    return Task(
-        name="floor-wall",
-        angle_unit="rad",
-        noise_sd=np.array(NOISE_SD),
-        tolerance_length=0.002,
-        tolerance_angle=math.radians(1.0),
-        constraints={
-            name: Constraint(name, model, vertex, Feature("environment", "edge", name[2:]))
-            for name in FLOOR_WALL_TRUTH
-        },
-        states={"2": (), "8": ("b-10",), "9": ("b-8",), "28": ("b-10", "b-8")},
-        length_scale=length_scale,
-    )
+    return scene_task(FLOOR_WALL_SCENE, "floor-wall", length_scale=length_scale)
 
 
 def simulate_floor_wall(seed: int = 0, n: int = 150, noise: bool = True) -> SimulatedTask:
