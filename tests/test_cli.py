@@ -37,10 +37,17 @@ def test_simulate_writes_task_data_and_truth(simulated):
         ".cspace-bayes",
         "demonstrations.csv",
         "task.toml",
+        "true_configurations.csv",
         "truth.csv",
     ]
     truth = pd.read_csv(simulated / "truth.csv")
-    assert list(truth.columns) == ["constraint", "b", "c", "d", "e", "f"]
+    assert list(truth.columns) == [
+        *("constraint", "b", "c", "d", "e", "f"),
+        *("kcr_b", "kcr_c", "kcr_d", "kcr_angle"),
+    ]
+    assert (truth.filter(like="kcr_") > 0).all().all()
+    true = pd.read_csv(simulated / "true_configurations.csv")
+    assert len(true) == len(pd.read_csv(simulated / "demonstrations.csv"))
     data = pd.read_csv(simulated / "demonstrations.csv")
     assert list(data.columns) == ["demo", "t", "state", "y", "z", "theta", "delta"]
 

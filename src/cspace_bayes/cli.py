@@ -2,7 +2,9 @@
 
 ::
 
-    cspace-bayes simulate spindle --out DIR [--seed N]
+    cspace-bayes simulate spindle|random --out DIR [--seed N] [--constraints K]
+    cspace-bayes calibrate --scenes N [--first-seed K] [--method map|nuts] --out DIR
+        [--scheduler ADDRESS] [--workers W] [--constraints K]
     cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--sharing joint|independent]
         [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
         [--chain-method parallel|vectorized]
@@ -32,6 +34,25 @@ def _positive_int(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} is not positive")
+    return value
+
+
+def _seed(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative")
+    return value
+
+
+def _constraint_count(text):
+    from cspace_bayes.catalogue import MAX_CONSTRAINTS
+
+    value = _positive_int(text)
+    if value > MAX_CONSTRAINTS:
+        raise argparse.ArgumentTypeError(f"{value} is more than {MAX_CONSTRAINTS}")
     return value
 
 
@@ -71,10 +92,54 @@ def _parser() -> argparse.ArgumentParser:
     sim = sub.add_parser(
         "simulate", help="write a simulated task, its data and its truth", **defaults
     )
-    sim.add_argument("scene", choices=["spindle"], help="the scene to simulate")
+    sim.add_argument(
+        "scene",
+        choices=["spindle", "random"],
+        help="spindle: the paper's spindle insertion; random: the catalogue's random scene "
+        "of --seed (docs/calibration.md)",
+    )
     sim.add_argument("--out", required=True, type=Path, help="folder to write")
-    sim.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    sim.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the measurement noise (random: of the whole scene)",
+    )
+    sim.add_argument(
+        "--constraints",
+        type=_constraint_count,
+        help="random only: how many constraints (1-12; drawn from 4-12 if not given)",
+    )
     sim.add_argument("--force", action="store_true", help=_FORCE_HELP)
+
+    cal = sub.add_parser(
+        "calibrate",
+        help="simulate and fit many random scenes on Dask workers, and measure calibration",
+        **defaults,
+    )
+    cal.add_argument("--scenes", required=True, type=_positive_int, help="how many scenes")
+    cal.add_argument(
+        "--first-seed",
+        type=_seed,
+        default=0,
+        help="the first scene's seed; seeds from 1000 up are the validation set",
+    )
+    cal.add_argument("--method", choices=["map", "nuts"], default="nuts", help="as fit's")
+    cal.add_argument("--out", required=True, type=Path, help="folder to write (or resume)")
+    cal.add_argument(
+        "--scheduler",
+        help="address of a running Dask scheduler (tcp://HOST:8786) whose workers fit the "
+        "scenes; without it, --workers local processes do",
+    )
+    cal.add_argument(
+        "--workers", type=_positive_int, default=2, help="local worker processes, one fit each"
+    )
+    cal.add_argument(
+        "--constraints",
+        type=_constraint_count,
+        help="constraints per scene (1-12; drawn from 4-12 if not given)",
+    )
+    cal.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
     fit = sub.add_parser(
         "fit", help="fit every constraint of a task to demonstration data", **defaults
@@ -190,26 +255,80 @@ def _denoise(args) -> int:
     return 0
 
 
+def _calibrate(args) -> int:
+    from cspace_bayes.calibration import run_calibration
+
+    *_, summary = run_calibration(
+        args.out,
+        args.scenes,
+        first_seed=args.first_seed,
+        method=args.method,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        constraints=args.constraints,
+        force=args.force,
+    )
+    last = args.first_seed + args.scenes - 1
+    with _pandas_print_options():
+        print(
+            f"{args.method} on scenes {args.first_seed}-{last}: per KCR class, the share of "
+            "90 % intervals that cover the truth, the RMS and median of |error| / KCR sd, the "
+            "share of flags that agree (determined: ok; poor: needs_more_demonstration), "
+            "parameters with R-hat > 1.01 or bulk ESS < 400; per scene, fits with a divergent "
+            "transition, failed fits and the median seconds per fit:"
+        )
+        print(summary.to_string(index=False, na_rep="", float_format=lambda v: f"{v:.3g}"))
+    print(f"wrote {args.out}/calibration.csv, scenes.csv and calibration.png")
+    return 0
+
+
 def _simulate(args) -> int:
-    from cspace_bayes.outputs import check_folder_out, write_folder_atomically
+    from cspace_bayes.errors import InputError
+    from cspace_bayes.outputs import check_folder_out
+
+    if args.constraints is not None and args.scene != "random":
+        raise InputError("--constraints applies to simulate random only; leave it out")
+    check_folder_out(args.out, "simulation", force=args.force)
+    sim = _simulation(args.scene, args.seed, args.constraints)
+    write_simulation(sim, args.out, force=args.force)
+    counts = sim.demonstrations.groupby("demo").size()
+    print(
+        f"wrote {args.out}/task.toml, demonstrations.csv ({len(sim.demonstrations)} samples in "
+        f"{len(counts)} demonstrations), truth.csv ({len(sim.truth)} constraints, with their "
+        "KCR sds) and true_configurations.csv"
+    )
+    return 0
+
+
+def _simulation(scene: str, seed: int, constraints: int | None):
+    if scene == "random":
+        from cspace_bayes.catalogue import simulate_random
+
+        return simulate_random(seed, constraints)
     from cspace_bayes.simulate import simulate_spindle
+
+    return simulate_spindle(seed=seed)
+
+
+def write_simulation(sim, out: Path, *, force: bool = False) -> None:
+    """Write a simulation's folder: ``task.toml``, ``demonstrations.csv``, ``truth.csv``
+    (with the KCR sds) and ``true_configurations.csv``, atomically."""
+    from cspace_bayes.models import COORDINATE_NAMES
+    from cspace_bayes.outputs import write_folder_atomically
+    from cspace_bayes.simulate import truth_with_kcr
     from cspace_bayes.task import task_to_toml
 
-    check_folder_out(args.out, "simulation", force=args.force)
-    sim = simulate_spindle(seed=args.seed)
+    truth = truth_with_kcr(sim)
+    true = sim.demonstrations[["demo", "t", "state"]].copy()
+    true[list(COORDINATE_NAMES)] = sim.true_q
 
     def write(folder):
         (folder / "task.toml").write_text(task_to_toml(sim.task), encoding="utf-8")
         sim.demonstrations.to_csv(folder / "demonstrations.csv", index=False, float_format="%.9g")
-        sim.truth.to_csv(folder / "truth.csv", index=False)
+        truth.to_csv(folder / "truth.csv", index=False)
+        true.to_csv(folder / "true_configurations.csv", index=False, float_format="%.17g")
 
-    write_folder_atomically(args.out, "simulation", write, force=args.force)
-    counts = sim.demonstrations.groupby("demo").size()
-    print(
-        f"wrote {args.out}/task.toml, demonstrations.csv ({len(sim.demonstrations)} samples in "
-        f"{len(counts)} demonstrations) and truth.csv ({len(sim.truth)} constraints)"
-    )
-    return 0
+    write_folder_atomically(out, "simulation", write, force=force)
 
 
 def _fit(args) -> int:
@@ -318,7 +437,13 @@ def main(argv=None) -> int:
     from cspace_bayes.errors import InputError
 
     try:
-        commands = {"simulate": _simulate, "fit": _fit, "denoise": _denoise, "report": _report}
+        commands = {
+            "simulate": _simulate,
+            "calibrate": _calibrate,
+            "fit": _fit,
+            "denoise": _denoise,
+            "report": _report,
+        }
         return commands[args.command](args)
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)

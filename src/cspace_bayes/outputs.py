@@ -80,7 +80,9 @@ FOLDER_KINDS: dict[str, frozenset[str]] = {
     "simulation": frozenset(
         {"task.toml", "demonstrations.csv", "truth.csv", "true_configurations.csv"}
     ),
-    "calibration": frozenset({"calibration.csv", "scenes.csv", "calibration.png", "scenes"}),
+    "calibration": frozenset(
+        {"calibration.toml", "calibration.csv", "scenes.csv", "calibration.png", "scenes"}
+    ),
 }
 """The names each kind of folder may hold besides the marker (and folders of ours)."""
 

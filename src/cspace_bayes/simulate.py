@@ -33,6 +33,7 @@ Polhemus-like Gaussian noise: 0.76 mm on y, z and δ, 0.15° on θ.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -61,6 +62,7 @@ __all__ = [
     "simulate_floor_wall",
     "simulate_spindle",
     "true_paths",
+    "truth_with_kcr",
 ]
 
 RATE_HZ = 120.0
@@ -167,7 +169,9 @@ class Segment(NamedTuple):
     ``to`` is the desired configuration at its end, ``(y, z, θ in degrees, δ)``;
     ``None`` in a place keeps that coordinate's start value. ``wiggle`` is the
     amplitude of the demonstrator's sideways motion per coordinate (same units),
-    ``cycles`` how many times it swings.
+    ``cycles`` how many times it swings. ``hold_theta`` keeps θ where the desired
+    motion puts it as the path is carried onto the state's C-surfaces (a demonstrator who
+    slides the part without turning it).
     """
 
     state: str
@@ -175,6 +179,7 @@ class Segment(NamedTuple):
     to: tuple
     wiggle: tuple = (0.0, 0.0, 0.0, 0.0)
     cycles: float = 1.0
+    hold_theta: bool = False  # carried onto the surfaces by moving y, z (and δ), not θ
 
 
 _START = (0.10, 0.40, 5.0, 0.0)
@@ -322,10 +327,15 @@ _PHIS = tuple(model.phi for model in MODELS.values())
 _MODEL_INDEX = {name: k for k, name in enumerate(MODELS)}
 
 
-@jax.jit
-def _project_slots(q_desired, params, model_index, mask, targets):
-    """Carry each row of ``q_desired`` onto ``{φ_k = target_k}`` (padded slots)."""
-    metric = jnp.asarray(_METRIC)
+#: The projection's metric where a segment holds θ: θ moves 10⁴ times less than y and z.
+_HOLD_THETA_METRIC = np.diag([1.0, 1.0, 1e-4, 0.001])
+
+
+@functools.cache
+def _slot_projector(metric: tuple):
+    """A compiled ``(q_desired, params, model_index, mask, targets) -> q``: each row
+    carried onto ``{φ_k = target_k}`` (padded slots) in the diagonal metric ``metric``."""
+    metric = jnp.diag(jnp.asarray(metric))
 
     def one(q, p, k, m, target):
         def residual(x):
@@ -334,11 +344,19 @@ def _project_slots(q_desired, params, model_index, mask, targets):
         x, _ = project(residual, q, metric, m)
         return x
 
-    return jax.vmap(one)(q_desired, params, model_index, mask, targets)
+    return jax.jit(jax.vmap(one))
 
 
-def _project_segment(scene, names, q_desired, targets):
-    """Project a segment's desired path onto the named C-surfaces at the given φ targets."""
+def _project_segment(
+    scene, names, q_desired, targets, *, hold_theta=False, pad=False, delta_weight=None
+):
+    """Project a segment's desired path onto the named C-surfaces at the given φ targets.
+
+    ``pad`` rounds the number of rows up to a power of two, at least 32 (repeating the
+    last), so that paths of many lengths share a few compiled projections. ``delta_weight``
+    replaces the metric's weight of δ (0.001: how readily the projection moves δ; 0
+    holds δ where the other coordinates can meet the surfaces).
+    """
     n = len(q_desired)
     if not names:
         return np.array(q_desired)
@@ -351,21 +369,36 @@ def _project_segment(scene, names, q_desired, targets):
         mask[k] = 1.0
     padded = np.zeros((n, MAX_SLOTS))
     padded[:, : len(names)] = targets
-    out = _project_slots(
+    rows = n
+    if pad:
+        rows = max(32, 1 << (n - 1).bit_length())
+        q_desired = np.concatenate([q_desired, np.repeat(q_desired[-1:], rows - n, axis=0)])
+        padded = np.concatenate([padded, np.repeat(padded[-1:], rows - n, axis=0)])
+    metric = np.diag(_HOLD_THETA_METRIC if hold_theta else _METRIC).copy()
+    if delta_weight is not None:
+        metric[3] = delta_weight
+    out = _slot_projector(tuple(metric))(
         jnp.asarray(q_desired),
-        jnp.broadcast_to(params, (n, MAX_SLOTS, 5)),
-        jnp.broadcast_to(model_index, (n, MAX_SLOTS)),
-        jnp.broadcast_to(mask, (n, MAX_SLOTS)),
+        jnp.broadcast_to(params, (rows, MAX_SLOTS, 5)),
+        jnp.broadcast_to(model_index, (rows, MAX_SLOTS)),
+        jnp.broadcast_to(mask, (rows, MAX_SLOTS)),
         jnp.asarray(padded),
     )
-    return np.array(out)
+    return np.array(out)[:n]
+
+
+def _uses_head(scene: Scene, name: str) -> bool:
+    return MODELS[scene.constraints[name][0]].uses_head
+
+
+@functools.cache
+def _phi_of(model_name):
+    """φ of a model over rows of configurations, compiled once per model."""
+    return jax.jit(jax.vmap(MODELS[model_name].phi, (0, None)))
 
 
 def _phi_along(scene, name, q):
-    model = MODELS[scene.constraints[name][0]]
-    return np.asarray(
-        jax.vmap(model.phi, (0, None))(jnp.asarray(q), jnp.asarray(scene.params(name)))
-    )
+    return np.asarray(_phi_of(scene.constraints[name][0])(jnp.asarray(q), scene.params(name)))
 
 
 def _desired_path(start, segment, n):
@@ -385,15 +418,24 @@ def _desired_path(start, segment, n):
     return path
 
 
-def _true_path(scene: Scene, segments) -> tuple[np.ndarray, np.ndarray]:
-    """Noise-free configurations and state labels of one demonstration."""
-    q = np.array([*_START[:2], math.radians(_START[2]), _START[3]])
+def _true_path(
+    scene: Scene, segments, start=None, pad=False, delta_weight=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free configurations and state labels of one demonstration from ``start``
+    (``(y, z, θ in radians, δ)``; the spindle's start if not given); ``pad`` and
+    ``delta_weight`` as :func:`_project_segment`'s. Where ``delta_weight`` is given, an
+    approach made with no head contact holds δ (the head cannot compress before it
+    touches)."""
+    if start is None:
+        start = (*_START[:2], math.radians(_START[2]), _START[3])
+    q = np.array(start, dtype=np.float64)
     paths, labels = [], []
     for k, segment in enumerate(segments):
         n = round(segment.seconds * RATE_HZ)
         names = scene.states[segment.state]
         desired = _desired_path(q, segment, n)
-        path = _project_segment(scene, names, desired, np.zeros((n, len(names))))
+        options = {"hold_theta": segment.hold_theta, "pad": pad, "delta_weight": delta_weight}
+        path = _project_segment(scene, names, desired, np.zeros((n, len(names))), **options)
         following = scene.states[segments[k + 1].state] if k + 1 < len(segments) else names
         new = [c for c in following if c not in names]
         if new:  # approach the next contact from φ > 0 over the last samples
@@ -405,7 +447,10 @@ def _true_path(scene: Scene, segments) -> tuple[np.ndarray, np.ndarray]:
             targets = np.column_stack(
                 [np.zeros((m, len(names))), (1 - blend) * now + blend * height[:, None]]
             )
-            path[-m:] = _project_segment(scene, [*names, *new], path[-m:], targets)
+            if delta_weight is not None and not any(_uses_head(scene, c) for c in names):
+                # The head is not yet in contact, so its compression stays as it is.
+                options["delta_weight"] = 0.0
+            path[-m:] = _project_segment(scene, [*names, *new], path[-m:], targets, **options)
         paths.append(path)
         labels += [segment.state] * n
         q = path[-1]
@@ -419,12 +464,26 @@ class TruePaths(NamedTuple):
     q: np.ndarray  # (n, 4)
 
 
-def true_paths(scene: Scene = SPINDLE_SCENE, demonstrations=None) -> TruePaths:
-    """The noise-free configurations and states of every demonstration (a few seconds)."""
+def true_paths(
+    scene: Scene = SPINDLE_SCENE,
+    demonstrations=None,
+    *,
+    starts=None,
+    pad: bool = False,
+    delta_weight: float | None = None,
+) -> TruePaths:
+    """The noise-free configurations and states of every demonstration (a few seconds).
+
+    ``starts`` maps a demonstration to its first configuration ``(y, z, θ in radians,
+    δ)`` (the spindle's start where absent); ``pad`` shares compiled projections between
+    segments of different lengths (the catalogue's many scenes); ``delta_weight``
+    replaces how readily the projection moves δ (the spindle's 0.001).
+    """
     demonstrations = DEMONSTRATIONS if demonstrations is None else demonstrations
+    starts = {} if starts is None else starts
     frames, qs = [], []
     for demo, segments in demonstrations.items():
-        q, labels = _true_path(scene, segments)
+        q, labels = _true_path(scene, segments, starts.get(demo), pad, delta_weight)
         frames.append(
             pd.DataFrame({"demo": demo, "t": np.arange(len(q)) / RATE_HZ, "state": labels})
         )
@@ -554,6 +613,45 @@ def simulate_spindle(seed: int = 0, scene: Scene = SPINDLE_SCENE, demonstrations
     SimulatedTask
     """
     return measure(true_paths(scene, demonstrations), seed, scene)
+
+
+def truth_with_kcr(sim: SimulatedTask) -> pd.DataFrame:
+    """``sim.truth`` with the KCR sds at the truth: ``kcr_b, kcr_c, kcr_d, kcr_angle``.
+
+    The bound (:func:`cspace_bayes.kcr.kcr_bound`) is that of the joint model (shared
+    features, every state's constraints together) at the true parameters and the true
+    configurations, with the task's noise and prior length scale; ``kcr_angle`` is the
+    sd of the normal angle atan2(f, e) in radians. A constraint without data gets empty
+    cells.
+    """
+    from cspace_bayes.data import demonstrations_from_frame
+    from cspace_bayes.kcr import kcr_bound
+    from cspace_bayes.posterior import initial_flat
+    from cspace_bayes.problem import build_problem, make_layout
+
+    frame = sim.demonstrations.copy()
+    frame[list(COORDINATE_NAMES)] = sim.true_q
+    problem = build_problem(sim.task, demonstrations_from_frame(frame, sim.task))
+    names = list(problem.constraints)
+    truth = sim.truth.set_index("constraint")
+    layout = make_layout(problem, "joint")
+    length = sim.task.length_scale
+    start = initial_flat(layout, truth.loc[names, list(PARAMETER_NAMES)].to_numpy(), length)
+    bound = kcr_bound(layout, start, length)
+    kcr = pd.DataFrame(
+        {
+            "kcr_b": bound.sd[:, 0],
+            "kcr_c": bound.sd[:, 1],
+            "kcr_d": bound.sd[:, 2],
+            "kcr_angle": bound.angle_sd,
+        },
+        index=names,
+    )
+    table = sim.truth[["constraint", *PARAMETER_NAMES]].copy()
+    for column in kcr:
+        table[column] = table["constraint"].map(kcr[column])
+    rest = [c for c in sim.truth.columns if c not in table.columns]
+    return pd.concat([table, sim.truth[rest]], axis=1)
 
 
 def example_problem(seed: int = 0, noise: bool = True):
