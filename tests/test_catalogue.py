@@ -54,6 +54,11 @@ def test_the_guarantees_are_checked():
         "a-1 is active at a demonstration's start"
     ]
     assert scene_guarantees(scene, frame.assign(state="0"), q) == ["a-1 has no data"]
+    turned = q.copy()
+    turned[0, 2] = 2.0
+    assert scene_guarantees(scene, frame, turned) == ["|θ| up to 115°"]
+    away = q + np.array([1.5, 0, 0, 0])
+    assert scene_guarantees(scene, frame, away) == ["the spindle's frame 1.50 m from the origin"]
 
 
 def test_the_catalogue_spans_what_it_promises(catalogue):

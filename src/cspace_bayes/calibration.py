@@ -254,7 +254,7 @@ def summarise(calibration: pd.DataFrame, scenes: pd.DataFrame) -> pd.DataFrame:
     table = pd.DataFrame(rows, columns=["kcr_class"] if not rows else None)
     if table.empty:
         table = pd.DataFrame({"kcr_class": ["all"]})
-    failed = scenes.error.fillna("").astype(str) != ""
+    failed = scenes.error.map(lambda e: isinstance(e, str) and e != "").astype(bool)
     table.loc[table.kcr_class == "all", "divergent_fits"] = int((scenes.divergences > 0).sum())
     table.loc[table.kcr_class == "all", "failed_fits"] = int(failed.sum())
     table.loc[table.kcr_class == "all", "median_seconds"] = scenes.seconds[~failed].median()
@@ -286,8 +286,9 @@ def plot_calibration(calibration: pd.DataFrame, path, *, seed: int = 0) -> Path:
         ax.axhline(0, color="0.4", lw=0.6)
         ax.set(title=f"{name} ({len(pit)} parameters)", xlabel="PIT", xlim=(0, 1))
     axes[0].set_ylabel("ECDF difference")
-    axes[0].legend(loc="lower left", fontsize=8)
-    if not classes:
+    if classes:
+        axes[0].legend(loc="lower left", fontsize=8)
+    else:
         axes[0].text(0.5, 0.5, "no scene was fitted", ha="center", transform=axes[0].transAxes)
     fig.tight_layout()
     path = Path(path)
@@ -312,21 +313,29 @@ def _settings_text(method, constraints, options) -> str:
     )
 
 
-def _prepare(out: Path, settings: str, force: bool) -> None:
-    """Make ``out`` ready: a new calibration folder, or the one there to resume."""
-    from cspace_bayes.outputs import check_folder_out, write_folder_atomically
+def _resumable(out: Path, settings: str, force: bool) -> bool:
+    """Whether ``out`` holds a calibration with these settings to resume (nothing is
+    written); raises where ``out`` may not be written, or holds other settings."""
+    from cspace_bayes.outputs import check_folder_out
 
     out = check_folder_out(out, "calibration", force=force)
     settings_file = out / _SETTINGS
-    if settings_file.is_file() and (out / "scenes").is_dir():
-        if settings_file.read_text(encoding="utf-8") == settings:
-            return  # resume
-        if not force:
-            old = tomllib.loads(settings_file.read_text(encoding="utf-8"))
-            raise InputError(
-                f"--out {out}: holds a calibration with other settings ({old}); rerun with "
-                "those to resume it, give another --out, or add --force to start it again"
-            )
+    if not (settings_file.is_file() and (out / "scenes").is_dir()):
+        return False
+    if settings_file.read_text(encoding="utf-8") == settings:
+        return True
+    if not force:
+        old = tomllib.loads(settings_file.read_text(encoding="utf-8"))
+        raise InputError(
+            f"--out {out}: holds a calibration with other settings ({old}); rerun with "
+            "those to resume it, give another --out, or add --force to start it again"
+        )
+    return False
+
+
+def _start(out: Path, settings: str) -> None:
+    """A new calibration folder at ``out`` (checked by :func:`_resumable` first)."""
+    from cspace_bayes.outputs import write_folder_atomically
 
     def write(folder):
         (folder / _SETTINGS).write_text(settings, encoding="utf-8")
@@ -423,8 +432,9 @@ def run_calibration(
         raise InputError(f"method {method!r} is not one of {', '.join(_METHODS)}")
     out = Path(out)
     seeds = list(range(first_seed, first_seed + scenes))
-    _prepare(out, _settings_text(method, constraints, options), force)
-    saved = {seed: _load(out, seed) for seed in seeds}
+    settings = _settings_text(method, constraints, options)
+    resume = _resumable(out, settings, force)
+    saved = {seed: _load(out, seed) if resume else None for seed in seeds}
     todo = [seed for seed in seeds if saved[seed] is None]
     failed = sum(
         1
@@ -435,7 +445,9 @@ def run_calibration(
     if todo:
         from dask.distributed import as_completed
 
-        with dask_client(scheduler, workers) as client:
+        with dask_client(scheduler, workers) as client:  # an unreachable one: nothing written
+            if not resume:
+                _start(out, settings)
             futures = {
                 client.submit(
                     calibrate_scene,

@@ -70,7 +70,7 @@ __all__ = [
 
 #: The coverage patterns a site is demonstrated with.
 COVERAGES = ("wide", "narrow", "passing", "theta_constant", "confined")
-_COVERAGE_P = (0.3, 0.2, 0.15, 0.15, 0.2)
+_COVERAGE_P = (0.5, 0.15, 0.1, 0.1, 0.15)
 
 #: Most constraints a scene may have (``--constraints``); the default draws 4–12.
 MAX_CONSTRAINTS = 12
@@ -80,6 +80,9 @@ BODY_ONLY_SHARE = 0.2
 
 #: Sharing: the probability that a constraint reuses a feature already made.
 _SHARE_MOVING, _SHARE_ENVIRONMENT = 0.4, 0.3
+
+#: The probability that a demonstration visits a site again (each site has one at least).
+_REVISIT = 0.3
 
 #: Size of a site (constraints holding at once): probabilities of 1, 2, 3.
 _SITE_SIZE_P = (0.45, 0.4, 0.15)
@@ -93,6 +96,10 @@ _ATTEMPTS = 20
 
 #: The guarantees: the tolerance on φ of a state's constraints.
 CONTACT_TOLERANCE = 1e-9
+
+#: The guarantees: the spindle's frame stays within this distance (m) of the origin in y
+#: and z, and |θ| within 90° (a path carried far along a surface is drawn again).
+WORKSPACE = 1.0
 
 _MOVING = {"body", "head"}
 _BUILT_IN = ("body_vertex_edge", "body_edge_vertex", "head_vertex_edge", "head_edge_vertex")
@@ -371,13 +378,16 @@ def _chain(rng, full, included):
         chain.append(current)
 
 
-_PATTERN = {  # excursion (m, °), wiggle (m, m, °), seconds
-    "wide": (0.10, 25.0, (0.01, 0.01, 8.0), (1.5, 2.5)),
-    "narrow": (0.02, 3.0, (0.003, 0.003, 1.0), (0.8, 1.5)),
-    "passing": (0.01, 1.5, (0.0, 0.0, 0.0), (0.15, 0.4)),
-    "theta_constant": (0.10, 0.0, (0.01, 0.01, 0.0), (1.0, 2.0)),
-    "confined": (0.004, 0.5, (0.001, 0.001, 0.2), (0.6, 1.2)),
+_PATTERN = {  # excursion (m, °), wiggle (m, m, °), seconds per sweep, sweeps
+    "wide": (0.10, 35.0, (0.01, 0.01, 8.0), (1.5, 3.0), 2),
+    "narrow": (0.02, 4.0, (0.003, 0.003, 1.0), (0.8, 1.5), 1),
+    "passing": (0.01, 1.5, (0.0, 0.0, 0.0), (0.15, 0.4), 1),
+    "theta_constant": (0.10, 0.0, (0.01, 0.01, 0.0), (1.0, 2.0), 1),
+    "confined": (0.004, 0.5, (0.001, 0.001, 0.2), (0.6, 1.2), 1),
 }
+"""Per coverage pattern, a state's motion: how far the desired path goes from the site's
+anchor (y and z, θ), the demonstrator's wiggle, and how long; a wide state is swept
+twice, to either side of its anchor's θ."""
 
 
 def _to(q):
@@ -391,31 +401,33 @@ def _visit(b: _Builder, site, anchor, pattern, included, labels, heads):
     full = frozenset(site)
     up = _chain(rng, full, included)
     down = _chain(rng, full, included)[::-1][1:]
-    reach, turn, wiggle, seconds = _PATTERN[pattern]
+    reach, turn, wiggle, seconds, sweeps = _PATTERN[pattern]
     segments = []
     states = [*up, *down]
     for k, state in enumerate(states):
         before = states[k - 1] if k else frozenset()
         after = states[k + 1] if k + 1 < len(states) else frozenset()
-        dropped = sorted(before - state)
+        lift = _lift(b, sorted(before - state), anchor, 0.02)  # away from contacts left
         delta = rng.uniform(0.002, 0.012) if heads[state] else 0.0
-        out = anchor + np.array(
-            [rng.uniform(-reach, reach), rng.uniform(-reach, reach), _angle(rng, -turn, turn), 0.0]
-        )
-        out = out + _lift(b, dropped, anchor, 0.02)
-        out[3] = delta
         amplitude = (*wiggle, 0.002 if heads[state] and pattern == "wide" else 0.0)
         hold = pattern == "theta_constant"
         label = labels[state]
-        length = rng.uniform(*seconds)
+        side = rng.choice((-1.0, 1.0))
+        for sweep in range(sweeps):
+            # One sweep: a random turn; two: one to each side of the anchor's θ.
+            share = rng.uniform(0.4, 1.0) * (side if sweep == 0 else -side) if sweeps > 1 else 1
+            turned = _angle(rng, -turn, turn) if sweeps == 1 else math.radians(share * turn)
+            out = anchor + lift
+            out += [rng.uniform(-reach, reach), rng.uniform(-reach, reach), turned, 0.0]
+            out[3] = delta
+            length = rng.uniform(*seconds)
+            cycles = rng.uniform(0.5, 2)
+            segments.append(Segment(label, length, _to(out), amplitude, cycles, hold))
         added = sorted(after - state)
-        if added:  # out, then back to where the next contact is made, from φ > 0
+        if added:  # back to where the next contact is made, from φ > 0
             back = anchor + _lift(b, added, anchor, 0.012)
             back[3] = delta
-            segments.append(Segment(label, length, _to(out), amplitude, rng.uniform(0.5, 2), hold))
             segments.append(Segment(label, 0.5, _to(back), (0, 0, 0, 0), 1.0, hold))
-        else:
-            segments.append(Segment(label, length, _to(out), amplitude, rng.uniform(0.5, 2), hold))
     last = states[-1]
     away = anchor + _lift(b, sorted(last), anchor, 0.03)
     away[3] = 0.0
@@ -458,7 +470,7 @@ def _attempt(rng, n_constraints):
         visits[k % n_demos].append(int(site))
     for demo in visits:
         for site in range(len(sites)):
-            if site not in demo and rng.random() < 0.15:
+            if site not in demo and rng.random() < _REVISIT:
                 demo.append(site)
         rng.shuffle(demo)
     for demo in visits:
@@ -536,13 +548,14 @@ def scene_guarantees(scene: Scene, frame: pd.DataFrame, q: np.ndarray) -> list[s
 
     Checked: every configuration satisfies its state's constraints to
     :data:`CONTACT_TOLERANCE`; every contact is made from φ > 0 (the sample before the
-    constraint becomes active, in the same demonstration); δ ≥ 0; every constraint has
-    data. Returns a list of sentences, empty when all hold.
+    constraint becomes active, in the same demonstration); δ ≥ 0; |θ| ≤ 90° and
+    |y|, |z| ≤ :data:`WORKSPACE`; every constraint has data. Returns a list of
+    sentences, empty when all hold.
     """
     broken = []
     states = frame["state"].to_numpy()
     demos = frame["demo"].to_numpy()
-    rows = -(-len(q) // 1024) * 1024  # padded, so that scenes share compiled functions
+    rows = max(1024, 1 << (len(q) - 1).bit_length())  # scenes share compiled functions
     padded = np.concatenate([q, np.zeros((rows - len(q), 4))])
     phis = {name: _phi_along(scene, name, padded)[: len(q)] for name in scene.constraints}
     for name, phi in phis.items():
@@ -560,6 +573,10 @@ def scene_guarantees(scene: Scene, frame: pd.DataFrame, q: np.ndarray) -> list[s
             broken.append(f"{name} is active at a demonstration's start")
     if np.min(q[:, 3]) < 0:
         broken.append(f"δ down to {np.min(q[:, 3]):.2e}")
+    if np.max(np.abs(q[:, 2])) > math.pi / 2:
+        broken.append(f"|θ| up to {math.degrees(np.max(np.abs(q[:, 2]))):.0f}°")
+    if np.max(np.abs(q[:, :2])) > WORKSPACE:
+        broken.append(f"the spindle's frame {np.max(np.abs(q[:, :2])):.2f} m from the origin")
     return broken
 
 

@@ -79,7 +79,7 @@ def dask_client(scheduler: str | None = None, workers: int = 2):
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",  # any free port: runs side by side do not collide
             silence_logs=logging.ERROR,
         )
     with cluster, Client(cluster) as client:

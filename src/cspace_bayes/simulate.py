@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from cspace_bayes.models import COORDINATE_NAMES, MODELS, PARAMETER_NAMES
-from cspace_bayes.projection import project
+from cspace_bayes.projection import PROJECTION_ITERATIONS, project
 from cspace_bayes.surfaces import MAX_SLOTS, slot_residual
 from cspace_bayes.task import Constraint, Feature, Task
 
@@ -327,21 +327,26 @@ _PHIS = tuple(model.phi for model in MODELS.values())
 _MODEL_INDEX = {name: k for k, name in enumerate(MODELS)}
 
 
+#: Steps of the projection for padded paths (the catalogue's), whose scenes are checked
+#: to 1e-9 and drawn again where a step count falls short.
+_PADDED_ITERATIONS = 12
+
 #: The projection's metric where a segment holds θ: θ moves 10⁴ times less than y and z.
 _HOLD_THETA_METRIC = np.diag([1.0, 1.0, 1e-4, 0.001])
 
 
 @functools.cache
-def _slot_projector(metric: tuple):
+def _slot_projector(metric: tuple, iterations: int = PROJECTION_ITERATIONS):
     """A compiled ``(q_desired, params, model_index, mask, targets) -> q``: each row
-    carried onto ``{φ_k = target_k}`` (padded slots) in the diagonal metric ``metric``."""
+    carried onto ``{φ_k = target_k}`` (padded slots) in the diagonal metric ``metric``,
+    in ``iterations`` steps."""
     metric = jnp.diag(jnp.asarray(metric))
 
     def one(q, p, k, m, target):
         def residual(x):
             return slot_residual(_PHIS, x, p, k, m) - target * m
 
-        x, _ = project(residual, q, metric, m)
+        x, _ = project(residual, q, metric, m, iterations)
         return x
 
     return jax.jit(jax.vmap(one))
@@ -377,7 +382,8 @@ def _project_segment(
     metric = np.diag(_HOLD_THETA_METRIC if hold_theta else _METRIC).copy()
     if delta_weight is not None:
         metric[3] = delta_weight
-    out = _slot_projector(tuple(metric))(
+    # Padded (the catalogue's) paths take fewer steps; their scenes check the result.
+    out = _slot_projector(tuple(metric), _PADDED_ITERATIONS if pad else PROJECTION_ITERATIONS)(
         jnp.asarray(q_desired),
         jnp.broadcast_to(params, (rows, MAX_SLOTS, 5)),
         jnp.broadcast_to(model_index, (rows, MAX_SLOTS)),
