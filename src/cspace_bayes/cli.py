@@ -4,7 +4,8 @@
 
     cspace-bayes simulate spindle|random --out DIR [--seed N] [--constraints K]
     cspace-bayes calibrate --scenes N [--first-seed K] [--method map|nuts] --out DIR
-        [--scheduler ADDRESS] [--workers W] [--constraints K]
+        [--scheduler ADDRESS] [--workers W] [--constraints K] [--chains N] [--draws N]
+        [--warmup N]
     cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--sharing joint|independent]
         [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
         [--chain-method parallel|vectorized]
@@ -139,6 +140,11 @@ def _parser() -> argparse.ArgumentParser:
         type=_constraint_count,
         help="constraints per scene (1-12; drawn from 4-12 if not given)",
     )
+    cal.add_argument("--chains", type=_positive_int, default=4, help="nuts: chains per fit")
+    cal.add_argument("--draws", type=_positive_int, default=1000, help="nuts: draws per chain")
+    cal.add_argument(
+        "--warmup", type=_positive_int, default=1000, help="nuts: warm-up iterations per chain"
+    )
     cal.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
     fit = sub.add_parser(
@@ -266,6 +272,7 @@ def _calibrate(args) -> int:
         scheduler=args.scheduler,
         workers=args.workers,
         constraints=args.constraints,
+        options=_nuts_options(args),
         force=args.force,
     )
     last = args.first_seed + args.scenes - 1
@@ -280,6 +287,15 @@ def _calibrate(args) -> int:
         print(summary.to_string(index=False, na_rep="", float_format=lambda v: f"{v:.3g}"))
     print(f"wrote {args.out}/calibration.csv, scenes.csv and calibration.png")
     return 0
+
+
+def _nuts_options(args) -> dict | None:
+    """calibrate's NUTS settings, where they differ from fit's defaults (None for map)."""
+    if args.method != "nuts":
+        return None
+    settings = {"chains": args.chains, "draws": args.draws, "warmup": args.warmup}
+    defaults = {"chains": 4, "draws": 1000, "warmup": 1000}
+    return {k: v for k, v in settings.items() if v != defaults[k]} or None
 
 
 def _simulate(args) -> int:
