@@ -87,6 +87,10 @@ _REVISIT = 0.3
 #: Size of a site (constraints holding at once): probabilities of 1, 2, 3.
 _SITE_SIZE_P = (0.45, 0.4, 0.15)
 
+#: Fastest free-space motion between sites (m/s): a transit takes at least its distance
+#: over this.
+FREE_SPEED = 0.5
+
 #: A site's surfaces must meet at its anchor at an angle: the whitened Jacobian's
 #: smallest singular value over its largest.
 _MIN_CONDITION = 0.05
@@ -226,6 +230,8 @@ class _Builder:
                 if f"{vertex}-{edge}" in self.constraints:
                     continue
             break
+        else:  # every draw named a pair that is a constraint already: a new feature
+            env = None
         if moving is None:
             moving = self._new_moving(moving_part, moving_kind)
         if env is None:
@@ -296,14 +302,15 @@ def _jacobian(b: _Builder, names, q):
 
 
 def _carry(b: _Builder, names, q):
-    """``q`` carried onto the surfaces ``names`` (Gauss–Newton, least change), or None."""
+    """``q`` carried onto the surfaces ``names`` by moving y, z and θ (Gauss–Newton, least
+    change; δ stays as drawn), or None."""
     q = np.array(q, dtype=np.float64)
     for _ in range(30):
         r = np.array([_phi(b, n, q) for n in names])
         if np.max(np.abs(r)) < 1e-12:
             return q
-        g = _jacobian(b, names, q)
-        q = q - np.linalg.pinv(g) @ r
+        g = _jacobian(b, names, q)[:, :3]
+        q[:3] -= np.linalg.pinv(g) @ r
     return q if np.max(np.abs([_phi(b, n, q) for n in names])) < 1e-10 else None
 
 
@@ -344,7 +351,7 @@ def _anchor(b: _Builder, site, noise):
         fixed = [n for n in site if _env_feature(b.constraints[n]) in b.placed]
         if fixed:
             q = _carry(b, fixed, q)
-            if q is None or (heads and q[3] < 0.001) or (not heads and abs(q[3]) > 0):
+            if q is None or abs(q[2]) > math.radians(60):
                 continue
         saved = (dict(b.vertices), dict(b.edges), set(b.placed))
         for name in site:
@@ -359,12 +366,24 @@ def _anchor(b: _Builder, site, noise):
 
 
 def _lift(b: _Builder, names, q, height):
-    """A change of (y, z, θ) that raises φ of ``names`` by ``height`` (least change)."""
+    """A change of (y, z, θ) that sets φ of ``names`` to ``height`` (φ = 0 at ``q``): the
+    least change (Gauss–Newton), turning θ ten times more reluctantly than moving where
+    that reaches the heights within 20 cm, else turning as readily."""
     if not names:
         return np.zeros(4)
-    g = _jacobian(b, names, q)[:, :3]
-    step = np.linalg.lstsq(g, np.full(len(names), height), rcond=None)[0]
-    return np.array([*step, 0.0])
+    steps = []
+    for weight in (np.array([1.0, 1.0, 0.1]), np.ones(3)):
+        step = np.zeros(4)
+        for _ in range(6):
+            x = q + step
+            r = np.array([_phi(b, n, x) for n in names]) - height
+            g = _jacobian(b, names, x)[:, :3] * weight
+            step[:3] -= weight * np.linalg.lstsq(g, r, rcond=None)[0]
+        reached = np.abs(np.array([_phi(b, n, q + step) for n in names]) - height)
+        if reached.max() < 0.1 * height and np.hypot(*step[:2]) < 0.2:
+            return step
+        steps.append(step)
+    return min(steps, key=lambda step: np.hypot(*step[:2]))
 
 
 def _chain(rng, full, included):
@@ -395,11 +414,29 @@ def _to(q):
     return (float(q[0]), float(q[1]), math.degrees(q[2]), max(float(q[3]), 0.0))
 
 
-def _visit(b: _Builder, site, anchor, pattern, included, labels, heads):
-    """The segments of one visit to a site: up a chain of its states and down again."""
+class _Visit(NamedTuple):
+    far: np.ndarray  # where the free-space transit to the site ends, φ ≈ 60 mm
+    pre: np.ndarray  # where the approach to the first state ends, φ ≈ 15 mm
+    segments: list  # the contact states' segments, then a free one away from the site
+    away: np.ndarray  # where that free segment ends
+
+
+def _free(rng, here, to):
+    """A free-space segment from ``here`` to ``to``, no faster than :data:`FREE_SPEED`."""
+    distance = float(np.hypot(*(np.asarray(to[:2]) - np.asarray(here[:2]))))
+    return Segment("0", max(rng.uniform(0.3, 0.8), distance / FREE_SPEED), _to(to))
+
+
+def _visit(b: _Builder, site, anchor, pattern, included, labels) -> _Visit:
+    """One visit to a site: from free space up a chain of its states, down again, away."""
     rng = b.rng
+    heads = {s: any(MODELS[b.constraints[n][0]].uses_head for n in s) for s in included}
     full = frozenset(site)
     up = _chain(rng, full, included)
+    # The approach runs along the first state's normals, from φ ≈ 60 mm to 15 mm: the
+    # last samples before the contact are on its outward side all the way.
+    far, pre = (anchor + _lift(b, sorted(up[0]), anchor, h) for h in (0.06, 0.015))
+    far[3] = pre[3] = 0.0
     down = _chain(rng, full, included)[::-1][1:]
     reach, turn, wiggle, seconds, sweeps = _PATTERN[pattern]
     segments = []
@@ -424,15 +461,16 @@ def _visit(b: _Builder, site, anchor, pattern, included, labels, heads):
             cycles = rng.uniform(0.5, 2)
             segments.append(Segment(label, length, _to(out), amplitude, cycles, hold))
         added = sorted(after - state)
-        if added:  # back to where the next contact is made, from φ > 0
-            back = anchor + _lift(b, added, anchor, 0.012)
-            back[3] = delta
-            segments.append(Segment(label, 0.5, _to(back), (0, 0, 0, 0), 1.0, hold))
+        if added:  # back to where the next contact is made, along its normals from φ > 0
+            for height, seconds_back in ((0.04, 0.5), (0.012, 0.3)):
+                back = anchor + _lift(b, added, anchor, height)
+                back[3] = delta
+                segments.append(Segment(label, seconds_back, _to(back), (0, 0, 0, 0), 1.0, hold))
     last = states[-1]
     away = anchor + _lift(b, sorted(last), anchor, 0.03)
     away[3] = 0.0
     segments.append(Segment("0", 0.4, _to(away)))
-    return segments
+    return _Visit(far, pre, segments, away)
 
 
 def _attempt(rng, n_constraints):
@@ -461,7 +499,6 @@ def _attempt(rng, n_constraints):
         for state in mine:
             if state not in labels:
                 labels[state] = str(len(labels) + 1)
-    heads = {s: any(MODELS[b.constraints[n][0]].uses_head for n in s) for s in labels}
     patterns = [str(rng.choice(COVERAGES, p=_COVERAGE_P)) for _ in sites]
     # Demonstrations: every site at least once, some again.
     n_demos = int(rng.integers(2, 9))
@@ -483,14 +520,12 @@ def _attempt(rng, n_constraints):
         start = first + _lift(b, sorted(sites[demo[0]]), first, 0.05)
         start[3] = 0.0
         starts[name] = tuple(start)
-        segments = []
+        segments, here = [], start
         for site in demo:
-            anchor, mine = anchors[site], per_site[site]
-            first_state = _chain(b.rng, frozenset(sites[site]), mine)[0]
-            pre = anchor + _lift(b, sorted(first_state), anchor, 0.015)
-            pre[3] = 0.0
-            segments.append(Segment("0", rng.uniform(0.3, 0.8), _to(pre)))
-            segments += _visit(b, sites[site], anchor, patterns[site], mine, labels, heads)
+            visit = _visit(b, sites[site], anchors[site], patterns[site], per_site[site], labels)
+            segments += [_free(rng, here, visit.far), Segment("0", 0.3, _to(visit.pre))]
+            segments += visit.segments
+            here = visit.away
         demonstrations[name] = segments
     used = {segment.state for segments in demonstrations.values() for segment in segments}
     scene = Scene(
