@@ -19,14 +19,30 @@ SEEDS = range(50)
 
 @pytest.fixture(scope="module")
 def catalogue():
-    """50 scenes and their true paths (generation only: about 45 s)."""
+    """50 scenes and their true paths (generation only, no fit: 70-120 s, so the tests
+    that use them are in the slow tier; the fast tier checks a few seeds)."""
     scenes = [random_scene(seed) for seed in SEEDS]
     return scenes, [s.paths for s in scenes]
 
 
+def _steps(path):
+    """The largest move of the spindle's frame between two samples of a demonstration."""
+    same = path.frame.demo.to_numpy()[1:] == path.frame.demo.to_numpy()[:-1]
+    return np.abs(np.diff(path.q[:, :2], axis=0)).max(axis=1)[same].max()
+
+
+@pytest.mark.slow
 def test_every_scene_keeps_the_guarantees(catalogue):
     for scene, path in zip(*catalogue, strict=True):
         assert scene_guarantees(scene.scene, path.frame, path.q) == [], scene.seed
+        assert _steps(path) < 0.05, scene.seed  # continuous paths: under 6 m/s at 120 Hz
+
+
+@pytest.mark.parametrize("seed", [4])
+def test_a_few_scenes_keep_the_guarantees(seed):
+    scene = random_scene(seed)
+    assert scene_guarantees(scene.scene, scene.paths.frame, scene.paths.q) == []
+    assert _steps(scene.paths) < 0.05
 
 
 def test_the_guarantees_are_checked():
@@ -61,6 +77,7 @@ def test_the_guarantees_are_checked():
     assert scene_guarantees(scene, frame, away) == ["the spindle's frame 1.50 m from the origin"]
 
 
+@pytest.mark.slow
 def test_the_catalogue_spans_what_it_promises(catalogue):
     scenes, paths = catalogue
     counts = [len(s.scene.constraints) for s in scenes]
@@ -95,6 +112,7 @@ def test_the_catalogue_spans_what_it_promises(catalogue):
 _BUILT_IN = ("body_vertex_edge", "body_edge_vertex", "head_vertex_edge", "head_edge_vertex")
 
 
+@pytest.mark.slow
 def test_theta_constant_coverage_holds_theta(catalogue):
     scenes, paths = catalogue
     seen = 0
