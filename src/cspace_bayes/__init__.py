@@ -71,6 +71,7 @@ from cspace_bayes.results import FitResult, FitStatus  # noqa: E402
 from cspace_bayes.simulate import simulate  # noqa: E402
 from cspace_bayes.store import load_results, save_results  # noqa: E402
 from cspace_bayes.task import Constraint, Feature, Task, load_task  # noqa: E402
+from cspace_bayes.validation import validate  # noqa: E402
 from cspace_bayes.xla_flags import spread_over_cores  # noqa: E402
 
 __version__ = "0.1.0"
@@ -109,5 +110,6 @@ __all__ = [
     "save_results",
     "simulate",
     "spread_over_cores",
+    "validate",
     "write_report",
 ]

@@ -6,6 +6,7 @@
     cspace-bayes calibrate --scenes N [--first-seed K] [--method map|nuts] --out DIR
         [--scheduler ADDRESS] [--workers W] [--constraints K] [--chains N] [--draws N]
         [--warmup N]
+    cspace-bayes validate TASK DATA
     cspace-bayes fit TASK DATA --out DIR [--method tls|map|nuts] [--sharing joint|independent]
         [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
         [--chain-method parallel|vectorized]
@@ -147,6 +148,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     cal.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
+    val = sub.add_parser(
+        "validate",
+        help="check a task and its data as fit does, and warn of what looks mistaken; no fit",
+        **defaults,
+    )
+    val.add_argument("task", type=Path, help="the task file (TOML)")
+    val.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
+
     fit = sub.add_parser(
         "fit", help="fit every constraint of a task to demonstration data", **defaults
     )
@@ -261,6 +270,33 @@ def _denoise(args) -> int:
     return 0
 
 
+def _validate(args) -> int:
+    from cspace_bayes.data import load_demonstrations
+    from cspace_bayes.problem import build_problem
+    from cspace_bayes.task import load_task
+
+    task = load_task(args.task)
+    demos = load_demonstrations(args.data, task)
+    problem = build_problem(task, demos)  # every check that fit makes before fitting
+    findings = _print_findings(task, demos)
+    print(
+        f"{args.task} and {args.data}: {len(demos)} samples in {len(set(demos.demo))} "
+        f"demonstrations, {len(problem.constraints)} constraints with data; "
+        + (f"{findings} warning(s) above" if findings else "nothing looks mistaken")
+    )
+    return 0
+
+
+def _print_findings(task, demos) -> int:
+    """Print :func:`cspace_bayes.validation.validate`'s findings as warnings; their count."""
+    from cspace_bayes.validation import validate
+
+    findings = validate(task, demos)
+    for finding in findings:
+        print(f"warning: {demos.source}: {finding}", file=sys.stderr)
+    return len(findings)
+
+
 def _calibrate(args) -> int:
     from cspace_bayes.calibration import run_calibration
 
@@ -363,6 +399,7 @@ def _fit(args) -> int:
     task = load_task(args.task)
     demos = load_demonstrations(args.data, task)
     problem = build_problem(task, demos)
+    _print_findings(task, demos)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", FitWarning)
         result = fit(
@@ -456,6 +493,7 @@ def main(argv=None) -> int:
         commands = {
             "simulate": _simulate,
             "calibrate": _calibrate,
+            "validate": _validate,
             "fit": _fit,
             "denoise": _denoise,
             "report": _report,

@@ -168,6 +168,17 @@ def demonstrations_from_frame(frame: pd.DataFrame, task: Task, source: str = "<d
             "or correct the label"
         )
 
+    repeated = frame.duplicated(["demo", "t"], keep="first").to_numpy()
+    if repeated.any():
+        i = int(np.argmax(repeated))
+        same = (frame["demo"] == frame["demo"].iloc[i]) & (frame["t"] == frame["t"].iloc[i])
+        first = int(np.argmax(same.to_numpy()))
+        raise InputError(
+            f"{_row(source, i)}: demo {frame['demo'].iloc[i]!r} has a sample at "
+            f"t = {frame['t'].iloc[i]:g} already ({_row(source, first).split(': ', 1)[1]}); "
+            "remove the repeated row, or give each sample its own time"
+        )
+
     theta = frame["theta"].to_numpy() * task.angle_factor
     too_big = np.abs(theta) > THETA_LIMIT_RAD
     if too_big.any():
@@ -224,8 +235,9 @@ def load_demonstrations(path, task: Task) -> Demonstrations:
     ------
     InputError
         For an empty or unreadable file, a missing column, a value that is not a
-        finite number, a state the task does not define, ``theta`` beyond ±4π rad,
-        or a head constraint without ``delta``.
+        finite number, a state the task does not define, two samples of one
+        demonstration at the same ``t``, ``theta`` beyond ±4π rad, or a head
+        constraint without ``delta``.
 
     Examples
     --------
