@@ -511,7 +511,7 @@ def measure(paths: TruePaths, seed: int, scene: Scene = SPINDLE_SCENE) -> Simula
     return SimulatedTask(spindle_task(scene), demonstrations, truth, paths.q)
 
 
-SCENES = ("spindle", "floor-wall", "random")
+SCENES = ("spindle", "floor-wall")
 """The scenes :func:`simulate` knows."""
 
 #: The floor-wall scene: a body vertex b at (0.1, -0.011) on a floor at height 0.2 (edge
@@ -574,13 +574,13 @@ def simulate(scene: str = "spindle", *, seed: int = 0) -> SimulatedTask:
 
     Parameters
     ----------
-    scene : {"spindle", "floor-wall", "random"}
+    scene : {"spindle", "floor-wall"}
         ``"spindle"`` is the paper's spindle insertion (:func:`simulate_spindle`);
-        ``"floor-wall"`` a small scene of two constraints (:func:`simulate_floor_wall`);
-        ``"random"`` the catalogue's scene of ``seed``
-        (:func:`cspace_bayes.catalogue.simulate_random`).
+        ``"floor-wall"`` a small scene of two constraints (:func:`simulate_floor_wall`).
+        The catalogue's random scenes are
+        :func:`cspace_bayes.catalogue.simulate_random`'s.
     seed : int
-        Seed of the measurement noise (for ``"random"``, of the whole scene).
+        Seed of the measurement noise.
 
     Returns
     -------
@@ -602,10 +602,6 @@ def simulate(scene: str = "spindle", *, seed: int = 0) -> SimulatedTask:
         raise InputError(f"scene {scene!r} is unknown; use one of {', '.join(SCENES)}")
     if scene == "floor-wall":
         return simulate_floor_wall(seed=seed)
-    if scene == "random":
-        from cspace_bayes.catalogue import simulate_random  # it builds on this module
-
-        return simulate_random(seed)
     return simulate_spindle(seed=seed)
 
 
