@@ -286,3 +286,16 @@ def test_calibrate_passes_nuts_settings_that_differ_from_fits():
     assert options() is None  # nuts with fit's defaults
     assert options("--draws", "300", "--chains", "4") == {"draws": 300}
     assert options("--method", "map", "--draws", "300") is None  # map has no such settings
+
+
+def test_an_interrupted_command_says_so_without_a_traceback(monkeypatch, capsys, tmp_path):
+    from cspace_bayes import calibration
+
+    def interrupted(*_, **__):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(calibration, "run_calibration", interrupted)
+    assert main(["calibrate", "--scenes", "1", "--out", str(tmp_path / "c")]) == 130
+    assert capsys.readouterr().err == (
+        "interrupted (calibrate keeps the scenes finished: rerun it to resume)\n"
+    )

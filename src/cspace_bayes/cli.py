@@ -502,6 +502,10 @@ def main(argv=None) -> int:
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        kept = " (calibrate keeps the scenes finished: rerun it to resume)"
+        print(f"interrupted{kept if args.command == 'calibrate' else ''}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
