@@ -108,3 +108,30 @@ def test_validate_and_fit_print_the_findings(sim, tmp_path, capsys):
     sim.demonstrations.to_csv(tmp_path / "d.csv", index=False)
     assert main(["validate", *files]) == 0
     assert "nothing looks mistaken" in capsys.readouterr().out
+
+
+def test_the_sign_rule_of_each_normal_is_in_the_flags_and_a_fallback_is_warned(
+    sim, tmp_path, capsys
+):
+    """With its free-space samples, each contact is oriented by its approach; without
+    them the angle rule decides, and flags.csv and the command line say so."""
+    import pandas as pd
+
+    from cspace_bayes.diagnostics import SIGN_RULES
+
+    (tmp_path / "task.toml").write_text(task_to_toml(sim.task))
+    sim.demonstrations.to_csv(tmp_path / "d.csv", index=False)
+    files = [str(tmp_path / "task.toml"), str(tmp_path / "d.csv")]
+    assert main(["fit", *files, "--out", str(tmp_path / "a"), "--method", "tls"]) == 0
+    assert "angle rule" not in capsys.readouterr().err
+    flags = pd.read_csv(tmp_path / "a" / "flags.csv")
+    assert flags.reasons.str.endswith(SIGN_RULES["approach"]).all()
+    contact = sim.demonstrations[sim.demonstrations.state != "2"]
+    contact.assign(demo=np.where(contact.state == "9", "D2", "D1")).to_csv(
+        tmp_path / "d.csv", index=False
+    )
+    assert main(["fit", *files, "--out", str(tmp_path / "b"), "--method", "tls"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the normal's sign of b-10, b-8 follows the angle rule" in err
+    flags = pd.read_csv(tmp_path / "b" / "flags.csv")
+    assert flags.reasons.str.endswith(SIGN_RULES["angle"]).all()

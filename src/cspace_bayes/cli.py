@@ -414,6 +414,15 @@ def _fit(args) -> int:
             chain_method=args.chain_method,
             progress=args.method == "nuts" and sys.stderr.isatty(),
         )
+    fallen = [
+        c for c, r in zip(result.constraints, result.orientation, strict=True) if r != "approach"
+    ]
+    if fallen:
+        print(
+            f"warning: the normal's sign of {', '.join(fallen)} follows the angle rule, not the "
+            "approach side: the samples before the contact cannot tell it (see flags.csv)",
+            file=sys.stderr,
+        )
     for warning in caught:
         if issubclass(warning.category, FitWarning):
             print(f"warning: {warning.message}", file=sys.stderr)

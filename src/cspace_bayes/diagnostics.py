@@ -40,7 +40,7 @@ from cspace_bayes.dependence import dependent_text
 from cspace_bayes.misfit import misfit_text
 from cspace_bayes.results import FLAG_COLUMNS, FitResult
 
-__all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "check"]
+__all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "SIGN_RULES", "check"]
 
 RHAT_MAX = 1.01
 ESS_MIN = 400
@@ -130,6 +130,16 @@ def _dependents(result: FitResult, m: int) -> list[str]:
     ]
 
 
+#: How each normal's sign was decided (:mod:`cspace_bayes.orientation`), as ``reasons``
+#: say it.
+SIGN_RULES = {
+    "approach": "normal's sign: φ > 0 on the side the contact was approached from",
+    "angle": "normal's sign: by the angle rule, atan2(f, e) in (−90°, 90°], because the "
+    "samples before the contact cannot tell the approach side (record free-space motion "
+    "before it; the sign may be the other one)",
+}
+
+
 def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     """The flags table of ``result`` (columns ``constraint, status, reasons, advice``).
 
@@ -193,6 +203,8 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
         else:
             status, reasons = "ok", ["every check passed"]
         reasons.append(_ranges(result, m))
+        if len(result.orientation) == len(result.constraints):
+            reasons.append(SIGN_RULES[result.orientation[m]])
         rows.append(
             {"constraint": name, "status": status, "reasons": "; ".join(reasons), "advice": ""}
         )
