@@ -3,6 +3,7 @@
 ::
 
     cspace-bayes simulate spindle|random --out DIR [--seed N] [--constraints K]
+        [--mislabel FRACTION] [--outliers FRACTION] [--noise-scale S]
     cspace-bayes calibrate --scenes N [--first-seed K] [--method map|nuts] --out DIR
         [--scheduler ADDRESS] [--workers W] [--constraints K] [--chains N] [--draws N]
         [--warmup N]
@@ -36,6 +37,26 @@ def _positive_int(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} is not positive")
+    return value
+
+
+def _share(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"{value:g} is not a share from 0 to 1")
+    return value
+
+
+def _positive_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{value:g} is not positive")
     return value
 
 
@@ -111,6 +132,25 @@ def _parser() -> argparse.ArgumentParser:
         "--constraints",
         type=_constraint_count,
         help="random only: how many constraints (1-12; drawn from 4-12 if not given)",
+    )
+    sim.add_argument(
+        "--mislabel",
+        type=_share,
+        default=0.0,
+        help="share of the state transitions whose previous label is carried 1-3 samples on "
+        "(contact recognition's lag)",
+    )
+    sim.add_argument(
+        "--outliers",
+        type=_share,
+        default=0.0,
+        help="share of the samples with a glitch (1-2 cm in y and z, 1.5-3 degrees in theta)",
+    )
+    sim.add_argument(
+        "--noise-scale",
+        type=_positive_float,
+        default=1.0,
+        help="the true noise is this many times the noise the task file states",
     )
     sim.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
@@ -342,7 +382,19 @@ def _simulate(args) -> int:
         raise InputError("--constraints applies to simulate random only; leave it out")
     check_folder_out(args.out, "simulation", force=args.force)
     sim = _simulation(args.scene, args.seed, args.constraints)
-    write_simulation(sim, args.out, force=args.force)
+    corrupted = None
+    if args.mislabel or args.outliers or args.noise_scale != 1.0:
+        from cspace_bayes.corruption import corrupt
+
+        corrupted = corrupt(
+            sim,
+            seed=args.seed,
+            mislabel=args.mislabel,
+            outliers=args.outliers,
+            noise_scale=args.noise_scale,
+        )
+        sim = corrupted.sim
+    write_simulation(sim, args.out, force=args.force, corrupted=corrupted)
     counts = sim.demonstrations.groupby("demo").size()
     print(
         f"wrote {args.out}/task.toml, demonstrations.csv ({len(sim.demonstrations)} samples in "
@@ -362,9 +414,11 @@ def _simulation(scene: str, seed: int, constraints: int | None):
     return simulate_spindle(seed=seed)
 
 
-def write_simulation(sim, out: Path, *, force: bool = False) -> None:
+def write_simulation(sim, out: Path, *, force: bool = False, corrupted=None) -> None:
     """Write a simulation's folder: ``task.toml``, ``demonstrations.csv``, ``truth.csv``
-    (with the KCR sds) and ``true_configurations.csv``, atomically."""
+    (with the KCR sds) and ``true_configurations.csv``, atomically. With ``corrupted``
+    (:func:`cspace_bayes.corruption.corrupt`'s), the true configurations carry the true
+    labels and a column ``corrupted`` that names each row's defects."""
     from cspace_bayes.models import COORDINATE_NAMES
     from cspace_bayes.outputs import write_folder_atomically
     from cspace_bayes.simulate import truth_with_kcr
@@ -373,6 +427,9 @@ def write_simulation(sim, out: Path, *, force: bool = False) -> None:
     truth = truth_with_kcr(sim)
     true = sim.demonstrations[["demo", "t", "state"]].copy()
     true[list(COORDINATE_NAMES)] = sim.true_q
+    if corrupted is not None:
+        true["state"] = corrupted.true_state
+        true["corrupted"] = corrupted.corrupted
 
     def write(folder):
         (folder / "task.toml").write_text(task_to_toml(sim.task), encoding="utf-8")
