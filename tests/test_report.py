@@ -199,3 +199,24 @@ def test_results_without_an_estimate_of_a_fitted_constraint_are_refused():
     partial = summary[summary.constraint != "b-10"]
     with pytest.raises(InputError, match="the results have no estimate of b-10, which the data"):
         FitResult.from_tables(result.problem, partial, result.flags)
+
+
+def test_the_report_has_the_state_timeline_and_the_per_state_table(tmp_path):
+    import warnings
+
+    import cspace_bayes as cb
+    from cspace_bayes.report import STATE_FIT_NOTE, report_html
+    from cspace_bayes.simulate import example_problem
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", cb.FitWarning)
+        result = cb.fit(example_problem(), "map")
+    page = report_html(result)
+    timeline = page.split("<h2>Contact states over time</h2>")[1].split("<h2>")[0]
+    assert len(IMG.findall(timeline)) == 1
+    table = page.split("<h2>How well each state's data are explained</h2>")[1].split("<h2>")[0]
+    rows = re.findall(r"<tr><td>([^<]+)</td><td>([^<]+)</td><td>(\d+)</td>", table)
+    assert rows == [("8", "b-10", "150"), ("9", "b-8", "150")]
+    assert table.count("<td>explained</td>") == 2 and "misfit" not in table
+    loaded = cb.load_results(cb.save_results(result, tmp_path / "r"))
+    assert STATE_FIT_NOTE in report_html(loaded)

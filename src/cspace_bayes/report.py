@@ -207,6 +207,70 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None):
     return fig
 
 
+def timeline_figure(problem: Problem):
+    """The contact state of every sample over time, one row per demonstration."""
+    from matplotlib.figure import Figure
+
+    demos = problem.demos
+    names = list(dict.fromkeys(demos.demo))
+    labels = sorted(set(demos.state), key=lambda s: (len(problem.task.states[s]), s))
+    colours = {s: f"C{k % 10}" for k, s in enumerate(labels)}
+    fig = Figure(figsize=(9.0, 0.45 * len(names) + 1.4))
+    ax = fig.add_subplot()
+    for row, name in enumerate(names):
+        rows = np.flatnonzero(demos.demo == name)
+        t, state = demos.t[rows], demos.state[rows]
+        cuts = np.flatnonzero(state[1:] != state[:-1]) + 1
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(rows)], strict=True):
+            end = t[b] if b < len(rows) else t[-1] + (t[-1] - t[0]) / max(len(rows) - 1, 1)
+            ax.broken_barh([(t[a], end - t[a])], (row - 0.4, 0.8), color=colours[state[a]])
+    ax.set_yticks(range(len(names)), names)
+    ax.invert_yaxis()
+    ax.set_xlabel("t (s)")
+    handles = [
+        _patch(colours[s], f"{s}: {', '.join(problem.task.states[s]) or 'free'}") for s in labels
+    ]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=7)
+    return fig
+
+
+def _patch(colour, label):
+    from matplotlib.patches import Patch
+
+    return Patch(color=colour, label=label)
+
+
+STATE_FIT_NOTE = (
+    "<p class='note'>How well each state is explained is computed during the fit and not "
+    "kept in a results folder; where a state is misfit, flags.csv's reasons say so.</p>"
+)
+
+
+def _state_fit_section(result: FitResult) -> str:
+    """The per-state misfit table: mean squared Mahalanobis distance per constraint
+    (1 when the noise explains the data), its chi-squared p-value, misfit or not."""
+    fit = result.state_fit
+    if fit is None:
+        return STATE_FIT_NOTE
+    names = result.constraints
+    rows = []
+    for k in range(len(fit.state)):
+        cons = ", ".join(names[c] for c in fit.constraints[k]) or "free"
+        verdict = "<b>misfit</b>" if fit.misfit[k] else "explained"
+        rows.append(
+            f"<tr><td>{html.escape(str(fit.state[k]))}</td><td>{html.escape(cons)}</td>"
+            f"<td>{int(fit.samples[k])}</td><td>{fit.mean_d2[k]:.2f}</td>"
+            f"<td>{fit.p_value[k]:.2g}</td><td>{verdict}</td></tr>"
+        )
+    return (
+        "<p class='note'>Per state: the mean squared Mahalanobis distance of its samples to "
+        "its surfaces at the mode, per constraint (about 1 when the task's noise explains "
+        "the data), and the chi-squared p-value of their sum.</p><table class='states'>"
+        "<tr><th>state</th><th>constraints</th><th>samples</th><th>mean D²</th>"
+        "<th>p-value</th><th></th></tr>" + "".join(rows) + "</table>"
+    )
+
+
 def _arviz_figure(kind: str, posterior, name: str):
     """An arviz-plots figure of constraint ``name``: ``pair``, ``rank`` or ``trace``."""
     import arviz_plots as azp
@@ -396,6 +460,10 @@ significant digits), 90 % interval.
 {_table_one(result, truth)}
 <h2>Flags and what to demonstrate next</h2>
 {_flags_section(result.flags)}
+<h2>Contact states over time</h2>
+{_png(timeline_figure(problem))}
+<h2>How well each state's data are explained</h2>
+{_state_fit_section(result)}
 <h2>Each constraint's data on its surface</h2>
 <p class="note">Residual φ of every sample of the constraint's data set at the estimate
 (dots), against each configuration variable; the demonstrated range is shaded blue.
