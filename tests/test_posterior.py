@@ -313,3 +313,30 @@ def test_nuts_does_not_judge_determination_by_a_loose_blocks_spread(monkeypatch,
         assert "for b-8, sampled apart by chains that do not cover" in said[0]
     else:  # the draws alone say nothing is wide
         assert said == []
+
+
+@pytest.mark.slow
+def test_a_start_where_two_surfaces_coincide_is_turned_until_finite():
+    """Catalogue scene 1016 (a validation seed; found by its calibration, where map
+    failed with "Residuals are not finite in the initial point"): FNS starts two
+    constraints of state 1 on one surface, whose noise covariance is then singular."""
+    import jax.numpy as jnp
+
+    import cspace_bayes as cb
+    from cspace_bayes.catalogue import simulate_random
+    from cspace_bayes.fitting import starting_estimates
+    from cspace_bayes.posterior import _residuals_jit, finite_start, initial_flat
+    from cspace_bayes.problem import make_layout
+
+    sim = simulate_random(1016)
+    problem = cb.build_problem(sim.task, cb.demonstrations_from_frame(sim.demonstrations, sim.task))
+    layout = make_layout(problem, "joint")
+    start = initial_flat(layout, starting_estimates(problem), 1.0)
+    assert not np.isfinite(_residuals_jit(jnp.asarray(start), layout, 1.0)).all()
+    moved = finite_start(layout, start, 1.0)
+    assert np.isfinite(_residuals_jit(jnp.asarray(moved), layout, 1.0)).all()
+    changed = np.flatnonzero(moved != start)
+    nv = len(layout.vertices)
+    assert set(changed) <= set(2 * nv + 2 * np.arange(len(layout.edges)) + 1)  # normals only
+    assert np.abs(moved - start).max() <= 0.5
+    np.testing.assert_array_equal(finite_start(layout, moved, 1.0), moved)  # finite: kept

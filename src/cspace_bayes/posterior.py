@@ -38,6 +38,7 @@ __all__ = [
     "Mode",
     "covariance",
     "find_mode",
+    "finite_start",
     "initial_flat",
     "laplace_cov",
     "laplace_draws",
@@ -233,6 +234,43 @@ def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
     return jnp.asarray(x0 + scale @ result.x), float(result.fun), int(result.nit)
 
 
+#: Turns of the edges' normals (radians) tried, in order, where the residuals are not
+#: finite at a start: two surfaces of a state that coincide there have a singular
+#: noise covariance.
+START_TURNS = (0.02, 0.05, 0.1, 0.2, 0.5)
+
+
+def finite_start(layout: Layout, start, length_scale: float) -> np.ndarray:
+    """``start``, or where the whitened residuals are not finite there, the start with
+    every edge's normal turned by the first of :data:`START_TURNS` that makes them
+    finite (edge by edge in alternating directions).
+
+    Raises
+    ------
+    ValueError
+        When no turn makes them finite.
+    """
+    start = np.asarray(start, dtype=np.float64)
+
+    def finite(x):
+        return bool(np.all(np.isfinite(_residuals_jit(jnp.asarray(x), layout, length_scale))))
+
+    if finite(start):
+        return start
+    nv = len(layout.vertices)
+    alphas = 2 * nv + 2 * np.arange(len(layout.edges)) + 1
+    signs = np.where(np.arange(len(layout.edges)) % 2 == 0, 1.0, -1.0)
+    for turn in START_TURNS:
+        moved = start.copy()
+        moved[alphas] += turn * signs
+        if finite(moved):
+            return moved
+    raise ValueError(
+        "the whitened residuals are not finite at the start of the mode search, however "
+        "the edges' normals are turned: check the task's noise and the data"
+    )
+
+
 def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     """Maximise the log posterior.
 
@@ -248,9 +286,10 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
     The search aims for a Newton decrement below :data:`NEWTON_DECREMENT`;
     :attr:`Mode.success` says whether it ended below :data:`FOUND_DECREMENT`.
     """
+    start = finite_start(layout, start, length_scale)
     result = least_squares(
         lambda x: np.asarray(_residuals_jit(jnp.asarray(x), layout, length_scale)),
-        np.asarray(start, dtype=np.float64),
+        start,
         jac=lambda x: np.asarray(_residuals_jac(jnp.asarray(x), layout, length_scale)),
         method="trf",
         x_scale="jac",
