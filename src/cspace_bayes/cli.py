@@ -30,44 +30,25 @@ from cspace_bayes.xla_flags import spread_over_cores
 __all__ = ["main"]
 
 
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not positive")
-    return value
+def _number(convert, kind: str, valid, why: str):
+    """An argparse type: ``convert(text)``, refused unless ``valid(value)``."""
+
+    def parse(text):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        if not valid(value):
+            raise argparse.ArgumentTypeError(f"{value:g} {why}")
+        return value
+
+    return parse
 
 
-def _share(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0 <= value <= 1:
-        raise argparse.ArgumentTypeError(f"{value:g} is not a share from 0 to 1")
-    return value
-
-
-def _positive_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{value:g} is not positive")
-    return value
-
-
-def _seed(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative")
-    return value
+_positive_int = _number(int, "a whole number", lambda v: v >= 1, "is not positive")
+_seed = _number(int, "a whole number", lambda v: v >= 0, "is negative")
+_share = _number(float, "a number", lambda v: 0 <= v <= 1, "is not a share from 0 to 1")
+_positive_float = _number(float, "a number", lambda v: v > 0, "is not positive")
 
 
 def _constraint_count(text):
