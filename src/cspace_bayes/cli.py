@@ -75,6 +75,11 @@ class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+def _task_and_data(parser) -> None:
+    parser.add_argument("task", type=Path, help="the task file (TOML)")
+    parser.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
+
+
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -174,14 +179,12 @@ def _parser() -> argparse.ArgumentParser:
         help="check a task and its data as fit does, and warn of what looks mistaken; no fit",
         **defaults,
     )
-    val.add_argument("task", type=Path, help="the task file (TOML)")
-    val.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
+    _task_and_data(val)
 
     fit = sub.add_parser(
         "fit", help="fit every constraint of a task to demonstration data", **defaults
     )
-    fit.add_argument("task", type=Path, help="the task file (TOML)")
-    fit.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
+    _task_and_data(fit)
     fit.add_argument("--out", required=True, type=Path, help="results folder to write")
     fit.add_argument(
         "--method",
@@ -237,8 +240,7 @@ def _parser() -> argparse.ArgumentParser:
         help="project demonstrations onto the fitted C-surfaces, with uncertainty",
         **defaults,
     )
-    den.add_argument("task", type=Path, help="the task file (TOML)")
-    den.add_argument("data", type=Path, help="the demonstrations (CSV or Parquet)")
+    _task_and_data(den)
     den.add_argument(
         "--posterior", required=True, type=Path, help="results folder of a map or nuts fit"
     )
