@@ -243,7 +243,8 @@ START_TURNS = (0.02, 0.05, 0.1, 0.2, 0.5)
 def finite_start(layout: Layout, start, length_scale: float) -> np.ndarray:
     """``start``, or where the whitened residuals are not finite there, the start with
     every edge's normal turned by the first of :data:`START_TURNS` that makes them
-    finite (edge by edge in alternating directions).
+    finite (times a fixed standard normal draw per edge), and failing that with every
+    vertex moved too, by a tenth of the turn times the prior's length scale.
 
     Raises
     ------
@@ -259,15 +260,19 @@ def finite_start(layout: Layout, start, length_scale: float) -> np.ndarray:
         return start
     nv = len(layout.vertices)
     alphas = 2 * nv + 2 * np.arange(len(layout.edges)) + 1
-    signs = np.where(np.arange(len(layout.edges)) % 2 == 0, 1.0, -1.0)
-    for turn in START_TURNS:
-        moved = start.copy()
-        moved[alphas] += turn * signs
-        if finite(moved):
-            return moved
+    # Fixed pseudo-random directions (seed 0), so that no two features move alike.
+    turns = np.random.default_rng(0).standard_normal(len(start))
+    for move_vertices in (False, True):
+        for turn in START_TURNS:
+            moved = start.copy()
+            moved[alphas] += turn * turns[alphas]
+            if move_vertices:  # two vertices at one point: move them apart as well
+                moved[: 2 * nv] += 0.1 * turn * length_scale * turns[: 2 * nv]
+            if finite(moved):
+                return moved
     raise ValueError(
-        "the whitened residuals are not finite at the start of the mode search, however "
-        "the edges' normals are turned: check the task's noise and the data"
+        "the whitened residuals are not finite at the start of the mode search, however the "
+        "features are moved: check the task's noise and the data"
     )
 
 
