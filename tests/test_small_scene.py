@@ -134,4 +134,4 @@ def test_a_one_chain_posterior_that_did_not_converge_says_why_it_has_no_rank_plo
     flags = map_fit.flags.assign(status="not_converged")
     page = report_html(dataclasses.replace(map_fit, flags=flags))
     assert page.count("Rank and trace plots compare chains") == 2
-    assert page.count("<img") == 2  # the residual figures only
+    assert page.count("<img") == 3  # the state timeline and the two residual figures
