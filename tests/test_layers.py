@@ -17,6 +17,7 @@ CORE = {
     "fns",
     "orientation",
     "likelihood",
+    "robust",
     "posterior",
     "kcr",
     "misfit",

@@ -49,6 +49,7 @@ __all__ = [
     "noise_covariance",
     "squared_distances",
     "state_gradients",
+    "whiten_logdet",
     "whitened_residuals",
 ]
 
@@ -118,6 +119,13 @@ class Layout:
     groups: tuple[Group, ...] = ()
     noise_var: np.ndarray = None  # (4,)
     batches: tuple[Batch, ...] | None = None  # the fast path, when every model is linear
+    #: The robust likelihood's settings (:class:`cspace_bayes.robust.Robust`), or None.
+    robust: object = _static(default=None)
+    #: Its per-sample arrays (:class:`cspace_bayes.robust.Samples`), or None.
+    robust_samples: object = None
+    #: Its nuisance parameters when they are held fixed (the parameter vector then
+    #: holds the features alone), or None.
+    nuisance: np.ndarray | None = None
 
     def replace(self, **changes) -> Layout:
         """A copy with some fields changed."""
@@ -131,8 +139,16 @@ class Layout:
 
     @property
     def size(self) -> int:
-        """Length of the flat parameter vector."""
+        """Length of the features' part of the flat parameter vector (all of it, but for
+        the robust likelihood's nuisance parameters, :attr:`full_size`)."""
         return 2 * len(self.vertices) + 2 * len(self.edges)
+
+    @property
+    def full_size(self) -> int:
+        """Length of the flat parameter vector: the features, then the robust
+        likelihood's free nuisance parameters (none when they are fixed or absent)."""
+        free = self.robust is not None and self.nuisance is None
+        return self.size + (self.robust.size if free else 0)
 
     @property
     def constraint_samples(self) -> np.ndarray:
@@ -149,10 +165,11 @@ class Layout:
         return np.r_[np.arange(nv), nv + 2 * np.arange(len(self.edges))]
 
     def split(self, flat):
-        """``(vertex_cd (nv, 2), edge_b (ne,), edge_alpha (ne,))`` from the flat vector."""
-        nv = len(self.vertices)
+        """``(vertex_cd (nv, 2), edge_b (ne,), edge_alpha (ne,))`` from the flat vector
+        (any nuisance parameters after the features are ignored)."""
+        nv, ne = len(self.vertices), len(self.edges)
         vertex_cd = flat[: 2 * nv].reshape(nv, 2)
-        edge = flat[2 * nv :].reshape(len(self.edges), 2)
+        edge = flat[2 * nv : 2 * nv + 2 * ne].reshape(ne, 2)
         return vertex_cd, edge[:, 0], edge[:, 1]
 
     def join(self, vertex_cd, edge_b, edge_alpha):
@@ -258,9 +275,11 @@ def constraint_params(layout: Layout, flat):
 
 def constraint_sd(layout: Layout, flat, cov) -> np.ndarray:
     """Sds of every constraint's ``(b, c, d, e, f)`` (m, 5) from a covariance of the flat
-    vector, by the delta method through :func:`constraint_params`."""
-    jac = jax.jacfwd(lambda x: constraint_params(layout, x))(jnp.asarray(flat))
-    jac = np.asarray(jac).reshape(-1, layout.size)
+    vector, by the delta method through :func:`constraint_params` (``flat`` and ``cov``
+    may include nuisance parameters after the features)."""
+    flat = jnp.asarray(flat)
+    jac = jax.jacfwd(lambda x: constraint_params(layout, x))(flat)
+    jac = np.asarray(jac).reshape(-1, flat.shape[0])
     var = np.einsum("ij,jk,ik->i", jac, np.asarray(cov), jac)
     return np.sqrt(np.maximum(var, 0.0)).reshape(-1, 5)
 
@@ -298,20 +317,37 @@ def _whiten(r, s):
     An unrolled Cholesky solve in elementwise arithmetic: for the k ≤ 4 of a
     planar task it vectorises over samples far better than a batched factorisation.
     """
+    return whiten_logdet(r, s)[0]
+
+
+def whiten_logdet(r, s):
+    """:func:`_whiten`'s :math:`L^{-1} r` (n, k) and :math:`\\log\\det s` (n,), from one
+    factorisation.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> s = np.array([[[4.0]], ])  # one residual, one sample: variance 4
+    >>> e, logdet = whiten_logdet(np.array([[2.0]]), s)
+    >>> float(e[0, 0]), round(float(logdet[0]), 6)
+    (1.0, 1.386294)
+    """
     k = r.shape[0]
     chol = [[None] * k for _ in range(k)]
     out = []
+    logdet = jnp.zeros(r.shape[1:])
     for i in range(k):
         for j in range(i + 1):
             acc = s[i, j]
             for m in range(j):
                 acc = acc - chol[i][m] * chol[j][m]
             chol[i][j] = jnp.sqrt(acc) if i == j else acc / chol[j][j]
+        logdet = logdet + 2.0 * jnp.log(chol[i][i])
         acc = r[i]
         for m in range(i):
             acc = acc - chol[i][m] * out[m]
         out.append(acc / chol[i][i])
-    return jnp.stack(out, axis=-1)
+    return jnp.stack(out, axis=-1), logdet
 
 
 def _held(s, hold: bool):

@@ -29,9 +29,9 @@ from cspace_bayes.likelihood import (
     constraint_params,
     constraint_sd,
     likelihood_derivatives,
-    log_likelihood,
     whitened_residuals,
 )
+from cspace_bayes.robust import initial_nuisance, model_log_likelihood, nuisance_log_prior
 
 __all__ = [
     "LAPLACE_DRAWS",
@@ -49,13 +49,19 @@ __all__ = [
 
 
 def log_prior(layout: Layout, flat, length_scale: float):
-    """Normal(0, L²) on every c, d and b; the angles' prior is uniform (a constant)."""
-    return -0.5 * jnp.sum((flat[layout.length_index] / length_scale) ** 2)
+    """Normal(0, L²) on every c, d and b; the angles' prior is uniform (a constant); with
+    the robust likelihood, its nuisance parameters' prior
+    (:func:`~cspace_bayes.robust.nuisance_log_prior`)."""
+    value = -0.5 * jnp.sum((flat[layout.length_index] / length_scale) ** 2)
+    if layout.robust is not None:
+        value = value + nuisance_log_prior(layout, flat)
+    return value
 
 
 def log_posterior(layout: Layout, flat, length_scale: float):
-    """Unnormalised log posterior density of the flat parameter vector."""
-    return log_prior(layout, flat, length_scale) + log_likelihood(layout, flat)
+    """Unnormalised log posterior density of the flat parameter vector (the features,
+    then any free nuisance parameters of the robust likelihood)."""
+    return log_prior(layout, flat, length_scale) + model_log_likelihood(layout, flat)
 
 
 def initial_flat(layout: Layout, params: np.ndarray, length_scale: float) -> np.ndarray:
@@ -97,7 +103,8 @@ class Mode(NamedTuple):
 
 
 def _residuals(flat, layout: Layout, length_scale: float):
-    """Whitened data residuals and prior residuals: the log posterior is −½ their squared norm."""
+    """Whitened data residuals and prior residuals of the features, every sample explained
+    by its label at the stated noise: the plain log posterior is −½ their squared norm."""
     data = [jnp.ravel(e) for e in whitened_residuals(layout, flat)]
     return jnp.concatenate([*data, flat[layout.length_index] / length_scale])
 
@@ -118,7 +125,7 @@ def _gradient_and_hessian(flat, layout: Layout, length_scale: float):
     likelihood's per-state blocks (:func:`~cspace_bayes.likelihood.likelihood_derivatives`,
     about 3 times faster on the simulated spindle), otherwise from one
     forward-over-reverse pass (one compilation instead of two)."""
-    if layout.batches is not None:
+    if layout.batches is not None and layout.robust is None:
         gradient, hessian = likelihood_derivatives(layout, flat)
         prior_gradient = jax.grad(log_prior, argnums=1)(layout, flat, length_scale)
         prior_hessian = jax.hessian(log_prior, argnums=1)(layout, flat, length_scale)
@@ -234,6 +241,11 @@ def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
     return jnp.asarray(x0 + scale @ result.x), float(result.fun), int(result.nit)
 
 
+#: The Cauchy loss's scale, in noise sds, of the robust likelihood's least-squares start:
+#: residuals up to a few sds count nearly fully, glitches of tens of sds barely.
+ROBUST_START_SCALE = 3.0
+
+
 #: Turns of the edges' normals (radians) tried, in order, where the residuals are not
 #: finite at a start: two surfaces of a state that coincide there have a singular
 #: noise covariance.
@@ -290,8 +302,20 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
 
     The search aims for a Newton decrement below :data:`NEWTON_DECREMENT`;
     :attr:`Mode.success` says whether it ended below :data:`FOUND_DECREMENT`.
+
+    With the robust likelihood (``layout.robust``), ``start`` may hold the features
+    alone; its free nuisance parameters then start from
+    :func:`~cspace_bayes.robust.initial_nuisance`. The least squares, on the features
+    at the stated noise, use SciPy's Cauchy loss (scale :data:`ROBUST_START_SCALE`
+    noise sds) so that glitches do not drag the start, and the Newton and trust-region
+    steps then work on the robust posterior itself.
     """
-    start = finite_start(layout, start, length_scale)
+    start = np.asarray(start, dtype=np.float64)
+    tail = start[layout.size :]
+    if layout.full_size > layout.size and tail.size == 0:
+        tail = initial_nuisance(layout.robust)
+    start = finite_start(layout, start[: layout.size], length_scale)
+    robust = {"loss": "cauchy", "f_scale": ROBUST_START_SCALE} if layout.robust else {}
     result = least_squares(
         lambda x: np.asarray(_residuals_jit(jnp.asarray(x), layout, length_scale)),
         start,
@@ -301,6 +325,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
         xtol=1e-10,
         ftol=1e-10,
         max_nfev=100,
+        **robust,
     )
     floor = 1.0 / length_scale**2  # the prior's precision bounds every curvature used
 
@@ -319,7 +344,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
             memory[key] = np.asarray(g), np.asarray(h)
         return memory[key]
 
-    x = jnp.asarray(result.x)
+    x = jnp.asarray(np.concatenate([result.x, tail]))
     f = float(value(x))
     newton = trust = runs = 0
     while True:

@@ -16,9 +16,10 @@ from cspace_bayes.data import Demonstrations
 from cspace_bayes.errors import InputError
 from cspace_bayes.likelihood import Group, Layout, arrange
 from cspace_bayes.models import PARAMETER_NAMES, ConstraintModel, Feature
+from cspace_bayes.robust import Robust, alternative_labels, robust_samples
 from cspace_bayes.task import Task
 
-__all__ = ["Problem", "StateSamples", "build_problem", "make_layout"]
+__all__ = ["Problem", "StateSamples", "alternatives", "build_problem", "make_layout"]
 
 
 @dataclass(frozen=True)
@@ -147,9 +148,26 @@ def build_problem(task: Task, demos: Demonstrations) -> Problem:
     return problem
 
 
-def make_layout(problem: Problem, sharing: str = "joint", fast: bool = True) -> Layout:
+def alternatives(problem: Problem) -> list[list]:
+    """Per state of ``problem.states``, each sample's alternative state's constraint indices
+    (``()`` for free space) or ``None`` (:func:`cspace_bayes.robust.alternative_labels`)."""
+    labels = alternative_labels(problem.demos.demo, problem.demos.state)
+    constraints_of = {s.label: s.constraints for s in problem.states}
+    return [
+        [None if a == "" else constraints_of.get(a, ()) for a in labels[s.samples]]
+        for s in problem.states
+    ]
+
+
+def make_layout(
+    problem: Problem, sharing: str = "joint", fast: bool = True, robust: Robust | None = None
+) -> Layout:
     """Arrange ``problem`` for the likelihood (:func:`cspace_bayes.likelihood.arrange`),
     sharing features between constraints (``joint``) or not (``independent``).
+
+    With ``robust`` (joint sharing only) the layout also carries the robust likelihood
+    (:mod:`cspace_bayes.robust`): its settings and its per-sample arrays, with each
+    sample's alternative state (:func:`alternatives`).
 
     Examples
     --------
@@ -181,7 +199,7 @@ def make_layout(problem: Problem, sharing: str = "joint", fast: bool = True) -> 
         )
     else:
         raise ValueError(f"sharing must be 'joint' or 'independent', not {sharing!r}")
-    return arrange(
+    layout = arrange(
         problem.constraints,
         problem.models,
         vertices,
@@ -192,3 +210,9 @@ def make_layout(problem: Problem, sharing: str = "joint", fast: bool = True) -> 
         problem.noise_sd,
         fast=fast,
     )
+    if robust is None:
+        return layout
+    if sharing != "joint":
+        raise ValueError("the robust likelihood needs joint sharing")
+    samples = robust_samples(layout, alternatives(problem))
+    return layout.replace(robust=robust, robust_samples=samples)

@@ -1,0 +1,161 @@
+"""The robust likelihood: its parts, its limits, and what it finds on corrupted data."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cspace_bayes.corruption import corrupt
+from cspace_bayes.data import demonstrations_from_frame
+from cspace_bayes.fitting import starting_estimates
+from cspace_bayes.likelihood import constraint_params, log_likelihood
+from cspace_bayes.posterior import find_mode, initial_flat, laplace_cov, log_posterior
+from cspace_bayes.problem import build_problem, make_layout
+from cspace_bayes.robust import (
+    SCALE_PRIOR_SD,
+    Robust,
+    alternative_labels,
+    component_terms,
+    log_width,
+    model_log_likelihood,
+    nuisance_values,
+    responsibilities,
+)
+from cspace_bayes.simulate import FLOOR_WALL_TRUTH, simulate_floor_wall
+
+USED = np.array([0, 1, 2])  # floor-wall uses no head: delta's scale is not inferred
+
+
+def _problem(sim):
+    return build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
+
+
+def _spec(problem, mixture=True, scales=True):
+    return Robust(
+        mixture, (scales, scales, scales, False), log_width(problem.q, problem.noise_sd, USED)
+    )
+
+
+def _truth_flat(layout):
+    """The flat vector of the floor-wall truth: vertex b, edges 10 and 8."""
+    b10, b8 = FLOOR_WALL_TRUTH["b-10"], FLOOR_WALL_TRUTH["b-8"]
+    return np.array(
+        [b10[1], b10[2], b10[0], math.atan2(b10[4], b10[3]), b8[0], math.atan2(b8[4], b8[3])]
+    )
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return _problem(simulate_floor_wall(seed=3))
+
+
+def test_alternatives_are_across_the_nearest_transition():
+    demo = np.array(["a"] * 7)
+    state = np.array(["1", "2", "2", "2", "2", "3", "3"])
+    # Run "2" (rows 1-4): rows 1-2 are nearer the transition before, rows 3-4 after.
+    assert alternative_labels(demo, state).tolist() == ["2", "1", "1", "3", "3", "2", "2"]
+    # A demonstration boundary is no transition.
+    demo = np.array(["a", "a", "b", "b"])
+    assert alternative_labels(demo, np.array(["1", "1", "2", "2"])).tolist() == [""] * 4
+
+
+def test_without_mixture_or_scales_it_is_the_plain_likelihood_up_to_a_constant(clean):
+    plain = make_layout(clean)
+    robust = make_layout(clean, robust=_spec(clean, mixture=False, scales=False))
+    x0 = _truth_flat(plain)
+    x1 = x0 + np.array([0.002, -0.001, 0.001, 0.01, -0.002, 0.02])
+    gaps = [
+        float(model_log_likelihood(robust, jnp.asarray(x)) - log_likelihood(plain, jnp.asarray(x)))
+        for x in (x0, x1)
+    ]
+    # The constant: each sample's k (log W - log(2 pi)/2); 150 samples of 1 constraint each.
+    expected = 300 * (robust.robust.log_width - 0.5 * math.log(2 * math.pi))
+    np.testing.assert_allclose(gaps, expected, rtol=1e-10)
+
+
+def test_at_the_stated_noise_the_scales_change_nothing(clean):
+    fixed = make_layout(clean, robust=_spec(clean, mixture=False, scales=False))
+    free = make_layout(clean, robust=_spec(clean, mixture=False, scales=True))
+    x = _truth_flat(fixed)
+    a = model_log_likelihood(fixed, jnp.asarray(x))
+    b = model_log_likelihood(free, jnp.asarray(np.r_[x, 0.0, 0.0, 0.0]))
+    assert float(a) == pytest.approx(float(b), rel=1e-12)
+    # Twice the noise: D² falls fourfold, and the density's normalisation pays log 2 per
+    # sample (one constraint each, so one normal direction).
+    terms = component_terms(free, jnp.asarray(np.r_[x, np.log(2.0) * np.ones(3)]))[1]
+    plain = component_terms(fixed, jnp.asarray(x))[1]
+    np.testing.assert_allclose(terms, plain / 4, rtol=1e-10)
+
+
+def test_a_glitch_is_called_a_glitch_and_clean_samples_are_not(clean):
+    layout = make_layout(clean, robust=_spec(clean))
+    q = clean.q.copy()
+    x = np.r_[_truth_flat(layout), 0.0, 0.0, 0.0, np.log(0.01), np.log(0.01)]
+    p, d2 = responsibilities(layout, x)
+    assert p.shape == (len(d2), 3)
+    assert (1 - p[:, 0]).max() < 0.5 and np.median(d2) < 2
+    # One sample 20 noise sds off its surface.
+    q[50, 1] += 20 * clean.noise_sd[1]
+    demos = clean.demos
+    bad = build_problem(clean.task, type(demos)(demos.frame, q, demos.has_delta, demos.source))
+    p, _ = responsibilities(make_layout(bad, robust=_spec(bad)), x)
+    order = np.concatenate([s.samples for s in bad.states])
+    glitched = int(np.flatnonzero(order == 50)[0])
+    assert p[glitched, 0] < 0.01  # a glitch, or free space across a transition
+    assert (1 - np.delete(p[:, 0], glitched)).max() < 0.5
+
+
+def _plain_mode(problem):
+    layout = make_layout(problem)
+    length = problem.task.length_scale
+    return layout, find_mode(
+        layout, initial_flat(layout, starting_estimates(problem), length), length
+    )
+
+
+def test_the_mode_resists_glitches_and_finds_them():
+    sim = simulate_floor_wall(seed=4)
+    clean_layout, clean = _plain_mode(_problem(sim))
+    hit = corrupt(sim, seed=4, outliers=0.05)
+    problem = _problem(hit.sim)
+    length = problem.task.length_scale
+    plain_layout, plain = _plain_mode(problem)
+    layout = make_layout(problem, robust=_spec(problem))
+    robust = find_mode(layout, plain.flat, length)
+    assert robust.success
+    reference = np.array(constraint_params(clean_layout, clean.flat))[:, :3]
+    sd = laplace_cov(clean_layout, clean)[1][:, :3]
+    off = {
+        name: np.abs(np.array(constraint_params(lay, m.flat))[:, :3] - reference) / sd
+        for name, lay, m in (("plain", plain_layout, plain), ("robust", layout, robust))
+    }
+    # The glitches drag the plain fit many sds away; the robust one stays where the clean
+    # data's fit is.
+    assert off["plain"].max() > 5 and off["robust"].max() < 0.25, off
+    p, _ = responsibilities(layout, robust.flat)
+    order = np.concatenate([s.samples for s in problem.states])
+    glitch = hit.corrupted[problem.demos.frame.index.to_numpy()[order]] == "glitch"
+    assert glitch.sum() >= 5
+    assert ((1 - p[glitch, 0]) >= 0.5).all()
+    assert ((1 - p[~glitch, 0]) >= 0.5).mean() < 0.01
+    assert robust.log_posterior == pytest.approx(float(log_posterior(layout, robust.flat, length)))
+
+
+def test_understated_noise_is_estimated():
+    sim = corrupt(simulate_floor_wall(seed=5, n=600), seed=5, noise_scale=1.5).sim
+    problem = _problem(sim)
+    length = problem.task.length_scale
+    layout = make_layout(problem, robust=_spec(problem, mixture=False))
+    start = initial_flat(layout, starting_estimates(problem), length)
+    mode = find_mode(layout, start, length)
+    scale = np.exp(np.asarray(nuisance_values(layout, mode.flat)[0]))
+    sd = np.sqrt(np.diag(laplace_cov(layout, mode)[0]))[layout.size :]  # of log scale
+    # y and z are seen along the floor's and the wall's normals, n samples each: found
+    # to a few per cent. theta is seen only through the vertex's short lever arm (its
+    # part of the noise along a normal is a tenth), so its scale stays near the prior,
+    # and the Laplace sd says so.
+    np.testing.assert_allclose(scale[:2], 1.5, rtol=0.1)
+    assert sd[0] < 0.05 and sd[1] < 0.05
+    assert sd[2] > 0.5 * SCALE_PRIOR_SD
+    assert scale[3] == 1.0  # not inferred
