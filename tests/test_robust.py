@@ -4,6 +4,7 @@ import math
 
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
 from cspace_bayes.corruption import corrupt
@@ -22,6 +23,7 @@ from cspace_bayes.robust import (
     nuisance_values,
     responsibilities,
 )
+from cspace_bayes.sample_results import NOISE_COLUMNS, SAMPLE_COLUMNS
 from cspace_bayes.simulate import FLOOR_WALL_TRUTH, simulate_floor_wall
 
 USED = np.array([0, 1, 2])  # floor-wall uses no head: delta's scale is not inferred
@@ -159,3 +161,63 @@ def test_understated_noise_is_estimated():
     assert sd[0] < 0.05 and sd[1] < 0.05
     assert sd[2] > 0.5 * SCALE_PRIOR_SD
     assert scale[3] == 1.0  # not inferred
+
+
+@pytest.fixture(scope="module")
+def glitched_fit(tmp_path_factory):
+    """A map fit with the robust likelihood and inferred scales, on the floor-wall scene
+    with 5 % glitches, and its results folder read back."""
+    import dataclasses
+    import warnings
+
+    import cspace_bayes as cb
+
+    hit = corrupt(simulate_floor_wall(seed=4), seed=4, outliers=0.05)
+    task = dataclasses.replace(hit.sim.task, robust=True, noise_scales="inferred")
+    problem = build_problem(task, demonstrations_from_frame(hit.sim.demonstrations, task))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", cb.FitWarning)
+        result = cb.fit(problem, "map")
+    folder = cb.save_results(result, tmp_path_factory.mktemp("fit") / "R")
+    return hit, result, folder, cb.load_results(folder)
+
+
+def test_a_robust_fit_reports_its_samples_and_flags_them(glitched_fit):
+    hit, result, folder, _ = glitched_fit
+    samples = result.samples
+    assert tuple(samples.columns) == SAMPLE_COLUMNS
+    assert len(samples) == len(hit.sim.demonstrations)  # one row per input row, in order
+    np.testing.assert_array_equal(samples.t, hit.sim.demonstrations.t)
+    glitch = hit.corrupted == "glitch"
+    flagged = samples.p_outlier.to_numpy() >= 0.5
+    labelled = samples.state.isin(["8", "9"]).to_numpy()  # in contact (free space: none)
+    assert flagged[glitch & labelled].all() and not flagged[~glitch].any()
+    assert (samples.distance[glitch & labelled] > 5).all()
+    # Every constraint's flags name its set-aside samples, with their times.
+    for reason in result.flags.reasons:
+        assert "that no state explains (D1 t = " in reason
+    assert (folder / "samples.csv").exists() and (folder / "noise_scales.csv").exists()
+
+
+def test_check_samples_is_the_status_when_nothing_else_fails(glitched_fit):
+    import dataclasses
+
+    import cspace_bayes as cb
+
+    _, result, _, _ = glitched_fit
+    task = result.problem.task
+    loose = dataclasses.replace(task, tolerance_length=1.0, tolerance_angle=1.0)
+    relaxed = dataclasses.replace(result, problem=dataclasses.replace(result.problem, task=loose))
+    assert set(cb.check(relaxed).status) == {"check_samples"}
+    assert set(result.flags.status) == {"needs_more_demonstration"}  # its reasons say why
+
+
+def test_the_noise_scales_and_samples_survive_the_folder(glitched_fit):
+    _, result, _, loaded = glitched_fit
+    noise = result.noise
+    assert tuple(noise.columns) == NOISE_COLUMNS
+    assert noise.inferred.tolist() == [True, True, True, False]
+    assert ((noise.q05 < noise.scale) & (noise.scale < noise.q95))[:3].all()
+    assert 0.8 < noise.scale[0] < 1.2 and 0.8 < noise.scale[1] < 1.2  # the stated noise
+    pd.testing.assert_frame_equal(loaded.noise, noise)
+    pd.testing.assert_frame_equal(loaded.samples, result.samples, check_dtype=False)

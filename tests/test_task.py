@@ -64,6 +64,17 @@ def test_round_trip_through_toml(tmp_path, unit):
         ("[states]", "[stats]", r"\[states\]: missing table"),
         ('"2"  = []', '"2"  = [3]', r"states\.\"2\": is not a list of constraint names"),
         (', edge = "3" }', " }", r"constraints\.\"h-3\": has no 'edge'"),
+        ("[states]", "[likelihood]\nrobust = 1\n\n[states]", r"likelihood\.robust: 1 is not"),
+        (
+            "[states]",
+            '[likelihood]\nnoise_scales = "free"\n\n[states]',
+            r"likelihood\.noise_scales: 'free' is not a choice",
+        ),
+        (
+            "[states]",
+            "[likelihood]\nrobustness = true\n\n[states]",
+            r"likelihood\.robustness: unknown key \(did you mean 'robust'\?\)",
+        ),
     ],
 )
 def test_bad_task_files_name_the_key(tmp_path, old, new, expected):
@@ -74,6 +85,19 @@ def test_bad_task_files_name_the_key(tmp_path, old, new, expected):
         load_task(path)
     assert str(path) in str(info.value)
     assert ";" in str(info.value)  # the problem, then the fix
+
+
+def test_the_likelihood_keys_default_to_the_plain_model_and_round_trip(tmp_path):
+    task = load_task(write(tmp_path, good()))
+    assert (task.robust, task.noise_scales) == (False, "fixed")
+    assert "[likelihood]" not in task_to_toml(task)  # the defaults are not written
+    text = good().replace(
+        "[states]", '[likelihood]\nrobust = true\nnoise_scales = "inferred"\n\n[states]'
+    )
+    task = load_task(write(tmp_path, text))
+    assert (task.robust, task.noise_scales) == (True, "inferred")
+    again = load_task(write(tmp_path, task_to_toml(task), "again.toml"))
+    assert (again.robust, again.noise_scales) == (True, "inferred")
 
 
 def test_empty_task_file(tmp_path):

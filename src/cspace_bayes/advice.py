@@ -183,7 +183,7 @@ def advise(result, constraints) -> dict[str, Advice]:
         return {}
     problem, task = result.problem, result.problem.task
     layout = make_layout(problem, result.sharing)
-    flat = np.asarray(result.mode.flat)
+    flat = np.asarray(result.mode.flat)[: layout.size]  # the features (robust: no nuisance)
     info = fisher_information(layout, flat, task.length_scale)
     rate = data_rate(problem)
     params = np.asarray(constraint_params(layout, flat))

@@ -18,9 +18,19 @@ Three kinds of check give each constraint a status (``flags.csv``):
   state where the constraint and another are one C-surface at the mode
   (:mod:`cspace_bayes.dependence`), which the search could not part.
 
+* **samples** (``map`` and ``nuts`` with the robust likelihood's mixture,
+  :mod:`cspace_bayes.robust`): the constraint's data set holds samples that the
+  model calls mislabelled (explained best by the state across their nearest
+  transition) or glitches (a ``p_outlier`` of at least :data:`SUSPECT_P` in
+  ``samples.csv``); their counts and time ranges go in ``reasons``.
+
 A constraint failing a determination check is ``needs_more_demonstration`` (more
-data is the fix; convergence and fit figures are listed in its reasons too), else
-one failing a convergence or a fit check is ``not_converged``, else ``ok``. A
+data is the fix; convergence, fit and sample figures are listed in its reasons
+too), else one failing a convergence or a fit check is ``not_converged``, else one
+whose data set holds such samples is ``check_samples``, else ``ok``. The order
+puts first what makes the estimate itself unusable: the robust fit has already set
+those samples aside, so ``check_samples`` says the estimate passed every other
+check and asks the user to look at the labels or the tracker at those times. A
 ``tls`` fit gives no uncertainty, so no check runs: its constraints are
 ``unchecked`` (never ``ok``, which would claim what no check showed).
 ``reasons`` also gives the range of every configuration variable over the
@@ -40,7 +50,7 @@ from cspace_bayes.dependence import dependent_text
 from cspace_bayes.misfit import misfit_text
 from cspace_bayes.results import FLAG_COLUMNS, FitResult
 
-__all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "SIGN_RULES", "check"]
+__all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "SIGN_RULES", "SUSPECT_P", "check"]
 
 RHAT_MAX = 1.01
 ESS_MIN = 400
@@ -49,6 +59,9 @@ BFMI_MIN = 0.3
 #: moved the prior: where data determine a length, its sd is far below the prior's L.
 #: The flags and the fit's undetermined warning both use it.
 PRIOR_SHARE = 0.5
+#: A sample whose ``p_outlier`` is at least this is one the model does not explain by
+#: its label (more likely than not).
+SUSPECT_P = 0.5
 
 
 def _ranges(result: FitResult, m: int) -> str:
@@ -99,6 +112,45 @@ def _run_figures(result: FitResult) -> dict[str, list[str]]:
         for name in loose:
             figures[name] += _block_figures(posterior, "loose_", where)
     return figures
+
+
+def _time_ranges(frame: pd.DataFrame, most: int = 3) -> str:
+    """Where ``frame``'s samples are: per demonstration, the span of their times, at most
+    ``most`` demonstrations and then how many more."""
+    parts = [
+        f"{demo} t = {g.t.min():.3f}–{g.t.max():.3f} s"
+        if len(g) > 1
+        else f"{demo} t = {g.t.min():.3f} s"
+        for demo, g in frame.groupby("demo", sort=False)
+    ]
+    more = f" and {len(parts) - most} more demonstrations" if len(parts) > most else ""
+    return ", ".join(parts[:most]) + more
+
+
+def _suspects(result: FitResult, m: int) -> list[str]:
+    """The reason naming the samples of constraint ``m``'s data set that the robust model
+    calls mislabelled or glitches, or none."""
+    table = result.samples
+    if table is None or table.p_outlier.isna().all():
+        return []
+    labels = result.problem.states_of(m)
+    mine = table[table.state.isin(labels) & (table.p_outlier >= SUSPECT_P)]
+    if mine.empty:
+        return []
+    relabel = mine[mine.suggested_state != ""]
+    glitch = mine[mine.suggested_state == ""]
+    parts = []
+    if len(relabel):
+        parts.append(
+            f"{len(relabel)} sample(s) explained better by the state across their nearest "
+            f"transition ({_time_ranges(relabel)})"
+        )
+    if len(glitch):
+        parts.append(f"{len(glitch)} sample(s) that no state explains ({_time_ranges(glitch)})")
+    return [
+        f"{' and '.join(parts)}: set aside by the robust fit (p_outlier ≥ {SUSPECT_P:g}); "
+        "check their labels or the tracker there (samples.csv)"
+    ]
 
 
 def _holding(table, m: int):
@@ -194,12 +246,15 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
                 if ess < ESS_MIN:
                     unconverged.append(f"ess({p}) = {ess:.0f} < {ESS_MIN}")
         unconverged += _misfits(result, m) + _dependents(result, m)
+        suspect = _suspects(result, m)
         if result.sd is None:
             status, reasons = "unchecked", ["no check ran: method 'tls' gives no uncertainty"]
         elif undetermined:
-            status, reasons = "needs_more_demonstration", undetermined + unconverged
+            status, reasons = "needs_more_demonstration", undetermined + unconverged + suspect
         elif unconverged:
-            status, reasons = "not_converged", unconverged
+            status, reasons = "not_converged", unconverged + suspect
+        elif suspect:
+            status, reasons = "check_samples", suspect
         else:
             status, reasons = "ok", ["every check passed"]
         reasons.append(_ranges(result, m))

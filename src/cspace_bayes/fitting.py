@@ -17,7 +17,7 @@ from statistics import NormalDist
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.dependence import dependent_text
+from cspace_bayes.dependence import dependence, dependent_text
 from cspace_bayes.diagnostics import PRIOR_SHARE, check
 from cspace_bayes.errors import (
     DependentWarning,
@@ -28,17 +28,19 @@ from cspace_bayes.errors import (
 )
 from cspace_bayes.fns import fns_params
 from cspace_bayes.likelihood import constraint_params
-from cspace_bayes.misfit import misfit_text
+from cspace_bayes.misfit import misfit_text, state_fit
 from cspace_bayes.orientation import flip, orient_all
-from cspace_bayes.posterior import initial_flat, laplace_cov, laplace_draws
+from cspace_bayes.posterior import find_mode, initial_flat, laplace_cov, laplace_draws
 from cspace_bayes.posterior_tree import datatree, posterior_stats
 from cspace_bayes.problem import Problem, make_layout
 from cspace_bayes.results import FitResult, fit_status
+from cspace_bayes.robust import Robust, explained_layout, log_width
+from cspace_bayes.sample_results import noise_table, sample_table
 from cspace_bayes.sampling import run_nuts
 from cspace_bayes.search import search_mode
 from cspace_bayes.tls import fit_tls
 
-__all__ = ["METHODS", "SHARING", "fit", "starting_estimates", "undetermined"]
+__all__ = ["METHODS", "SHARING", "fit", "robust_settings", "starting_estimates", "undetermined"]
 
 METHODS = ("tls", "map", "nuts")
 SHARING = ("joint", "independent")
@@ -56,6 +58,20 @@ def starting_estimates(problem: Problem) -> np.ndarray:
     flips, _ = orient_all(problem, start)
     start[flips] = flip(start[flips])
     return start
+
+
+def robust_settings(problem: Problem) -> Robust | None:
+    """The robust likelihood's settings that ``problem``'s task asks for (``[likelihood]``
+    ``robust`` and ``noise_scales``), or ``None`` for the plain likelihood. Scales are
+    inferred for y, z and θ, and for δ where a model uses the head."""
+    task = problem.task
+    infer = task.noise_scales == "inferred"
+    if not (task.robust or infer):
+        return None
+    head = task.uses_head(problem.constraints)
+    used = np.array([0, 1, 2, 3] if head else [0, 1, 2])
+    scales = tuple(bool(infer and j in used) for j in range(4))
+    return Robust(task.robust, scales, log_width(problem.q, problem.noise_sd, used))
 
 
 def fit(
@@ -117,6 +133,21 @@ def fit(
     layout = make_layout(problem, sharing)
     start = initial_flat(layout, starting_estimates(problem), length_scale)
     found, fitness, pairs = search_mode(layout, start, length_scale)
+    spec = robust_settings(problem) if sharing == "joint" else None
+    if spec is not None and any(m.linear_form is None for m in problem.models):
+        raise InputError(
+            f"{problem.task.source}: [likelihood]: the robust likelihood and inferred noise "
+            "scales need every constraint model's linear form, and a registered model here "
+            'has none; set robust = false and noise_scales = "fixed"'
+        )
+    if spec is not None:
+        # From the plain likelihood's mode, which explains every state's data as well as it
+        # can: started far from the surfaces, the mixture would call whole states glitches.
+        layout = make_layout(problem, sharing, robust=spec)
+        found = find_mode(layout, found.flat, length_scale)
+        explained = explained_layout(layout, found.flat)
+        fitness = state_fit(explained, found.flat[: layout.size])
+        pairs = dependence(explained, found.flat[: layout.size])
     issues = []  # (status code, warning class, message), in the order they were found
     misfits = misfit_text(fitness, problem.constraints)
     if misfits:
@@ -183,12 +214,23 @@ def fit(
             sharing=sharing,
             state_fit=fitness,
             dependence=pairs,
+            samples=sample_table(problem, layout, found.flat),
+            noise=noise_table(problem, layout, found.flat, cov),
         )
         return _finish(result, issues + _undetermined_issue(result))
+    sampled_layout, sampled_mode, given_loose = layout, found, None
+    if spec is not None:
+        # NUTS samples the features given the nuisance parameters at their mode (the
+        # noise scales and weights, which thousands of samples fix), in one block.
+        size = layout.size
+        sampled_layout = layout.replace(nuisance=np.asarray(found.flat[size:]))
+        sampled_mode = found._replace(flat=found.flat[:size], hessian=found.hessian[:size, :size])
+        given_loose = ()
     samples = run_nuts(
-        layout,
-        found,
+        sampled_layout,
+        sampled_mode,
         length_scale,
+        loose=given_loose,
         seed=seed,
         chains=chains,
         draws=draws,
@@ -221,6 +263,8 @@ def fit(
         sharing=sharing,
         state_fit=fitness,
         dependence=pairs,
+        samples=sample_table(problem, layout, found.flat),
+        noise=noise_table(problem, layout, found.flat, laplace_cov(layout, found)[0]),
     )
     check_sd = result.sd
     if samples.loose_constraints:

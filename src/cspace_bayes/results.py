@@ -122,6 +122,12 @@ class FitResult:
     dependence : Dependence or None
         For ``map`` and ``nuts``, whether the constraints of each state are distinct
         surfaces at its data, at the mode (:func:`cspace_bayes.dependence.dependence`).
+    samples : pandas.DataFrame or None
+        For ``map`` and ``nuts``, the per-sample table (``samples.csv``,
+        :func:`cspace_bayes.sample_results.sample_table`).
+    noise : pandas.DataFrame or None
+        Where noise scales were inferred, their posterior (``noise_scales.csv``,
+        :func:`cspace_bayes.sample_results.noise_table`).
     """
 
     method: str
@@ -137,6 +143,8 @@ class FitResult:
     state_fit: object | None = None  # cspace_bayes.misfit.StateFit
     dependence: object | None = None  # cspace_bayes.dependence.Dependence
     status: FitStatus = OK
+    samples: pd.DataFrame | None = None
+    noise: pd.DataFrame | None = None
 
     @classmethod
     def from_tables(

@@ -77,6 +77,7 @@ __all__ = [
     "Samples",
     "alternative_labels",
     "component_terms",
+    "explained_layout",
     "initial_nuisance",
     "log_width",
     "model_log_likelihood",
@@ -350,3 +351,23 @@ def responsibilities(layout: Layout, x) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError("responsibilities need the robust likelihood's mixture")
     p, d2 = _responsibilities(layout, jnp.asarray(x))
     return np.asarray(p), np.asarray(d2)
+
+
+def explained_layout(layout: Layout, x) -> Layout:
+    """The plain layout of the samples that ``x`` explains by their label (a label
+    responsibility of at least a half; all of them without the mixture), at the noise
+    the scales in ``x`` give: what the misfit and dependence checks then judge."""
+    log_scale, _ = nuisance_values(layout, x)
+    noise_var = np.asarray(layout.noise_var) * np.exp(2 * np.asarray(log_scale))
+    groups = layout.groups
+    if layout.robust.mixture:
+        p, _ = responsibilities(layout, x)
+        keep = p[:, 0] >= 0.5
+        start, kept = 0, []
+        for g in groups:
+            n = len(g.q)
+            kept.append(dataclasses.replace(g, q=np.asarray(g.q)[keep[start : start + n]]))
+            start += n
+        groups = tuple(g for g in kept if len(g.q))
+    plain = layout.replace(robust=None, robust_samples=None, nuisance=None, noise_var=noise_var)
+    return plain.with_groups(groups)

@@ -14,6 +14,7 @@ and, when written by ``cspace-bayes fit``, ``report.html``.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pandas as pd
@@ -34,9 +35,9 @@ __all__ = [
 
 
 def write_results(result: FitResult, folder) -> None:
-    """Write ``summary.csv``, ``flags.csv``, ``task.toml``, ``demonstrations.csv`` and, for a
-    posterior, ``posterior.nc`` into the existing ``folder`` (not atomic: see
-    :func:`save_results`)."""
+    """Write ``summary.csv``, ``flags.csv``, ``task.toml``, ``demonstrations.csv``, where the
+    result has them ``samples.csv`` and ``noise_scales.csv``, and, for a posterior,
+    ``posterior.nc`` into the existing ``folder`` (not atomic: see :func:`save_results`)."""
     folder = Path(folder)
     result.summary().to_csv(folder / "summary.csv", index=False)
     if result.flags is None:
@@ -47,6 +48,10 @@ def write_results(result: FitResult, folder) -> None:
     result.flags.to_csv(folder / "flags.csv", index=False)
     (folder / "task.toml").write_text(task_to_toml(result.problem.task), encoding="utf-8")
     result.problem.demos.frame.to_csv(folder / "demonstrations.csv", index=False)
+    if result.samples is not None:
+        result.samples.to_csv(folder / "samples.csv", index=False)
+    if result.noise is not None:
+        result.noise.to_csv(folder / "noise_scales.csv", index=False)
     if result.posterior is not None:
         result.posterior.to_netcdf(folder / "posterior.nc", engine="h5netcdf")
 
@@ -143,6 +148,14 @@ def load_results(folder) -> FitResult:
     summary = pd.read_csv(folder / "summary.csv")
     flags = pd.read_csv(folder / "flags.csv", keep_default_na=False)
     try:
-        return FitResult.from_tables(problem, summary, flags, posterior)
+        result = FitResult.from_tables(problem, summary, flags, posterior)
     except InputError as err:
         raise InputError(f"{folder}: {err}") from None
+    extra = {}
+    if (folder / "samples.csv").exists():
+        extra["samples"] = pd.read_csv(
+            folder / "samples.csv", dtype={"demo": str, "state": str, "suggested_state": str}
+        ).fillna({"suggested_state": ""})
+    if (folder / "noise_scales.csv").exists():
+        extra["noise"] = pd.read_csv(folder / "noise_scales.csv")
+    return dataclasses.replace(result, **extra) if extra else result

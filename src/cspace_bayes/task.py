@@ -58,6 +58,12 @@ class Task:
     length_scale : float
         The task's length scale (metres) for weakly informative priors,
         ``[prior] length_scale``, default :data:`DEFAULT_LENGTH_SCALE`.
+    robust : bool
+        ``[likelihood] robust``: whether a sample may be explained by the state across
+        its nearest transition or be a glitch (:mod:`cspace_bayes.robust`); default false.
+    noise_scales : {"fixed", "inferred"}
+        ``[likelihood] noise_scales``: whether ``[noise]`` is taken as exact or scaled
+        per coordinate by inferred factors; default ``"fixed"``.
     source : str
         Where the task came from, for messages.
     """
@@ -70,6 +76,8 @@ class Task:
     constraints: dict[str, Constraint]
     states: dict[str, tuple[str, ...]]
     length_scale: float = DEFAULT_LENGTH_SCALE
+    robust: bool = False
+    noise_scales: str = "fixed"
     source: str = field(default="<task>", compare=False)
 
     @property
@@ -263,6 +271,8 @@ def task_from_dict(raw: dict, source: str = "<task>") -> Task:
         if "length_scale" in prior:
             length_scale = _positive_number(prior, "length_scale", source, "prior")
 
+    robust, noise_scales = _parse_likelihood(raw, source)
+
     if any(c.model.uses_head for c in constraints.values()) and math.isnan(noise_sd[3]):
         _fail(
             source,
@@ -280,8 +290,43 @@ def task_from_dict(raw: dict, source: str = "<task>") -> Task:
         constraints=constraints,
         states=states,
         length_scale=length_scale,
+        robust=robust,
+        noise_scales=noise_scales,
         source=source,
     )
+
+
+#: The keys of ``[likelihood]`` and what each may be.
+LIKELIHOOD_KEYS = {"robust": "true or false", "noise_scales": '"fixed" or "inferred"'}
+
+
+def _parse_likelihood(raw, source) -> tuple[bool, str]:
+    """``[likelihood] robust`` and ``noise_scales``, with their defaults."""
+    if "likelihood" not in raw:
+        return False, "fixed"
+    table = _table(raw, "likelihood", source)
+    for key in table:
+        if key not in LIKELIHOOD_KEYS:
+            _fail(
+                source,
+                f"likelihood.{key}",
+                f"unknown key{_suggest(key, LIKELIHOOD_KEYS)}",
+                f"use {' or '.join(LIKELIHOOD_KEYS)}",
+            )
+    robust = table.get("robust", False)
+    if not isinstance(robust, bool):
+        _fail(
+            source, "likelihood.robust", f"{robust!r} is not true or false", "write true or false"
+        )
+    scales = table.get("noise_scales", "fixed")
+    if scales not in ("fixed", "inferred"):
+        _fail(
+            source,
+            "likelihood.noise_scales",
+            f"{scales!r} is not a choice",
+            'write "fixed" (take [noise] as exact) or "inferred"',
+        )
+    return robust, scales
 
 
 def _toml_key(key: str) -> str:
@@ -307,6 +352,10 @@ def task_to_toml(task: Task) -> str:
         "",
         "[constraints]",
     ]
+    if task.robust or task.noise_scales != "fixed":  # written only when not the defaults
+        likelihood = ["[likelihood]", f"robust = {'true' if task.robust else 'false'}"]
+        likelihood += [f'noise_scales = "{task.noise_scales}"', ""]
+        lines[-1:-1] = likelihood
     for c in task.constraints.values():
         lines.append(
             f'{_toml_key(c.name)} = {{ model = "{c.model.name}", '
