@@ -71,6 +71,7 @@ FOLDER_KINDS: dict[str, frozenset[str]] = {
             "summary.csv",
             "flags.csv",
             "samples.csv",
+            "noise_scales.csv",
             "task.toml",
             "demonstrations.csv",
             "posterior.nc",
