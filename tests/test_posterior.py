@@ -315,23 +315,23 @@ def test_nuts_does_not_judge_determination_by_a_loose_blocks_spread(monkeypatch,
         assert said == []
 
 
-@pytest.mark.slow
 def test_a_start_where_two_surfaces_coincide_is_turned_until_finite():
-    """Catalogue scene 1016 (a validation seed; found by its calibration, where map
-    failed with "Residuals are not finite in the initial point"): FNS starts two
-    constraints of state 1 on one surface, whose noise covariance is then singular."""
+    """Found by the calibration on catalogue scene 1016, where map failed with "Residuals
+    are not finite in the initial point": FNS started two constraints of a state on one
+    surface, whose noise covariance is then singular. Here: the floor-wall samples in
+    the state of both constraints, started with the wall on the floor."""
     import jax.numpy as jnp
 
-    import cspace_bayes as cb
-    from cspace_bayes.catalogue import simulate_random
-    from cspace_bayes.fitting import starting_estimates
-    from cspace_bayes.posterior import _residuals_jit, finite_start, initial_flat
+    from cspace_bayes.posterior import _residuals_jit, finite_start
     from cspace_bayes.problem import make_layout
 
-    sim = simulate_random(1016)
-    problem = cb.build_problem(sim.task, cb.demonstrations_from_frame(sim.demonstrations, sim.task))
+    problem = small_data(2)
+    frame = problem.demos.frame.copy()
+    frame.loc[frame.state == "9", "state"] = "28"  # the wall's samples in state 28
+    problem = build_problem(problem.task, demonstrations_from_frame(frame, problem.task))
     layout = make_layout(problem, "joint")
-    start = initial_flat(layout, starting_estimates(problem), 1.0)
+    # vertex b's (c, d), then (b, alpha) of edges 10 and 8: the two edges one line.
+    start = np.r_[FLOOR[1:3], FLOOR[0], math.pi / 2, FLOOR[0], math.pi / 2]
     assert not np.isfinite(_residuals_jit(jnp.asarray(start), layout, 1.0)).all()
     moved = finite_start(layout, start, 1.0)
     assert np.isfinite(_residuals_jit(jnp.asarray(moved), layout, 1.0)).all()

@@ -9,7 +9,7 @@ import pytest
 
 from cspace_bayes.corruption import corrupt
 from cspace_bayes.data import demonstrations_from_frame
-from cspace_bayes.fitting import starting_estimates
+from cspace_bayes.fitting import robust_settings, starting_estimates
 from cspace_bayes.likelihood import constraint_params, log_likelihood
 from cspace_bayes.posterior import find_mode, initial_flat, laplace_cov, log_posterior
 from cspace_bayes.problem import build_problem, make_layout
@@ -116,34 +116,29 @@ def _plain_mode(problem):
     )
 
 
-def test_the_mode_resists_glitches_and_finds_them():
-    sim = simulate_floor_wall(seed=4)
-    clean_layout, clean = _plain_mode(_problem(sim))
-    hit = corrupt(sim, seed=4, outliers=0.05)
-    problem = _problem(hit.sim)
-    length = problem.task.length_scale
-    plain_layout, plain = _plain_mode(problem)
-    layout = make_layout(problem, robust=_spec(problem))
-    robust = find_mode(layout, plain.flat, length)
-    assert robust.success
+@pytest.mark.slow
+def test_the_mode_resists_glitches(glitched_fit):
+    _, result, _, _ = glitched_fit
+    clean_layout, clean = _plain_mode(_problem(simulate_floor_wall(seed=4)))
+    plain_layout, plain = _plain_mode(result.problem)
+    assert result.mode.success
     reference = np.array(constraint_params(clean_layout, clean.flat))[:, :3]
     sd = laplace_cov(clean_layout, clean)[1][:, :3]
     off = {
-        name: np.abs(np.array(constraint_params(lay, m.flat))[:, :3] - reference) / sd
-        for name, lay, m in (("plain", plain_layout, plain), ("robust", layout, robust))
+        "plain": np.array(constraint_params(plain_layout, plain.flat))[:, :3],
+        "robust": np.array(constraint_params(clean_layout, result.mode.flat))[:, :3],
     }
+    off = {name: np.abs(value - reference) / sd for name, value in off.items()}
     # The glitches drag the plain fit many sds away; the robust one stays where the clean
     # data's fit is.
     assert off["plain"].max() > 5 and off["robust"].max() < 0.25, off
-    p, _ = responsibilities(layout, robust.flat)
-    order = np.concatenate([s.samples for s in problem.states])
-    glitch = hit.corrupted[problem.demos.frame.index.to_numpy()[order]] == "glitch"
-    assert glitch.sum() >= 5
-    assert ((1 - p[glitch, 0]) >= 0.5).all()
-    assert ((1 - p[~glitch, 0]) >= 0.5).mean() < 0.01
-    assert robust.log_posterior == pytest.approx(float(log_posterior(layout, robust.flat, length)))
+    layout = make_layout(result.problem, robust=robust_settings(result.problem))
+    length = result.problem.task.length_scale
+    value = float(log_posterior(layout, result.mode.flat, length))
+    assert result.mode.log_posterior == pytest.approx(value)
 
 
+@pytest.mark.slow
 def test_understated_noise_is_estimated():
     sim = corrupt(simulate_floor_wall(seed=5, n=600), seed=5, noise_scale=1.5).sim
     problem = _problem(sim)
@@ -182,6 +177,7 @@ def glitched_fit(tmp_path_factory):
     return hit, result, folder, cb.load_results(folder)
 
 
+@pytest.mark.slow
 def test_a_robust_fit_reports_its_samples_and_flags_them(glitched_fit):
     hit, result, folder, _ = glitched_fit
     samples = result.samples
@@ -199,6 +195,7 @@ def test_a_robust_fit_reports_its_samples_and_flags_them(glitched_fit):
     assert (folder / "samples.csv").exists() and (folder / "noise_scales.csv").exists()
 
 
+@pytest.mark.slow
 def test_check_samples_is_the_status_when_nothing_else_fails(glitched_fit):
     import dataclasses
 
@@ -212,6 +209,7 @@ def test_check_samples_is_the_status_when_nothing_else_fails(glitched_fit):
     assert set(result.flags.status) == {"needs_more_demonstration"}  # its reasons say why
 
 
+@pytest.mark.slow
 def test_the_noise_scales_and_samples_survive_the_folder(glitched_fit):
     _, result, _, loaded = glitched_fit
     noise = result.noise

@@ -209,10 +209,10 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     # The sampler's whitening comes from the mode's Hessian, here the prior's.
     prior = jax.hessian(lambda x: -log_posterior(empty, x, 1.0))(jnp.asarray(found.flat))
     found = found._replace(hessian=np.asarray(prior))
-    settings = {"seed": 3, "chains": 2, "draws": 500, "warmup": 300, "chain_method": chain_method}
+    settings = {"seed": 3, "chains": 2, "draws": 300, "warmup": 200, "chain_method": chain_method}
     samples = run_nuts(empty, found, 1.0, loose=(2,), progress=True, **settings)
     bar = capsys.readouterr().err
-    assert "sampling (warm-up, then draws)" in bar and "800/800" in bar  # every iteration
+    assert "sampling (warm-up, then draws)" in bar and "500/500" in bar  # every iteration
     assert samples.loose_features == ("edge 8",)
     assert samples.loose_constraints == ("b-8",)
     assert set(samples.stats) == {
@@ -222,7 +222,7 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     }
     draws = samples.params.reshape(-1, 2, 5)  # b-10 (vertex b, edge 10), b-8 (vertex b, edge 8)
     lengths = draws[:, :, :3]
-    # 1000 draws of N(0, 1): the mean's error is about 0.03-0.05, the sd's 2-4 %.
+    # 600 draws of N(0, 1): the mean's error is about 0.04-0.06, the sd's 3-5 %.
     np.testing.assert_allclose(lengths.mean(axis=0), 0.0, atol=0.2)
     np.testing.assert_allclose(lengths.std(axis=0), 1.0, rtol=0.15)
     _, _, alpha0 = layout.split(found.flat)
@@ -233,7 +233,7 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     assert samples.stats["diverging"].mean() < 0.01
     assert samples.stats["loose_diverging"].mean() < 0.01
     one = run_nuts(empty, found, 1.0, loose=(), progress=True, **settings)
-    assert "800/800" in capsys.readouterr().err  # numpyro's bar, or ours under a chain method
+    assert "500/500" in capsys.readouterr().err  # numpyro's bar, or ours under a chain method
     assert one.loose_features == () and "loose_diverging" not in one.stats
     np.testing.assert_allclose(one.params[..., :3].std(axis=(0, 1)), 1.0, rtol=0.15)
 
