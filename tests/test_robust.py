@@ -219,3 +219,26 @@ def test_the_noise_scales_and_samples_survive_the_folder(glitched_fit):
     assert 0.8 < noise.scale[0] < 1.2 and 0.8 < noise.scale[1] < 1.2  # the stated noise
     pd.testing.assert_frame_equal(loaded.noise, noise)
     pd.testing.assert_frame_equal(loaded.samples, result.samples, check_dtype=False)
+
+
+@pytest.mark.slow
+def test_denoise_passes_the_set_aside_samples_through_as_suspect(glitched_fit, tmp_path, capsys):
+    from cspace_bayes.cli import main
+
+    hit, result, folder, _ = glitched_fit
+    data = tmp_path / "demonstrations.csv"
+    hit.sim.demonstrations.to_csv(data, index=False)
+    (tmp_path / "task.toml").write_text((folder / "task.toml").read_text())
+    args = ["denoise", str(tmp_path / "task.toml"), str(data), "--posterior", str(folder)]
+    assert main([*args, "--out", str(tmp_path / "d.csv"), "--draws", "5"]) == 0
+    assert "passed through as 'suspect'" in capsys.readouterr().out
+    table = pd.read_csv(tmp_path / "d.csv")
+    suspect = table.status == "suspect"
+    flagged = (result.samples.p_outlier >= 0.5).to_numpy()
+    np.testing.assert_array_equal(suspect.to_numpy(), flagged)
+    assert table.y_denoised_sd[suspect].isna().all() and (table.draws[suspect] == 0).all()
+    np.testing.assert_array_equal(table.y_denoised[suspect], table.y[suspect])  # as measured
+    assert main([*args, "--out", str(tmp_path / "e.csv"), "--draws", "5", "--project-suspect"]) == 0
+    again = pd.read_csv(tmp_path / "e.csv")
+    assert not (again.status == "suspect").any()
+    assert set(again.status[suspect]) <= {"far", "projected"}

@@ -12,7 +12,7 @@
         [--seed N] [--chains N] [--draws N] [--warmup N] [--max-tree-depth N]
         [--chain-method parallel|vectorized]
     cspace-bayes denoise TASK DATA --posterior RESULTS --out FILE [--draws N]
-        [--max-distance X]
+        [--max-distance X] [--project-suspect]
 
 Bad input prints one ``error:`` line naming the file, the row or key, the
 problem and the fix, and exits with status 2; nothing is half-written.
@@ -254,6 +254,12 @@ def _parser() -> argparse.ArgumentParser:
         default=5.0,
         help="mark samples moved further than this many noise sds as 'far'",
     )
+    den.add_argument(
+        "--project-suspect",
+        action="store_true",
+        help="project the samples that a robust fit set aside too (by default they are "
+        "passed through as 'suspect')",
+    )
     den.add_argument("--force", action="store_true", help=_FORCE_HELP)
     return parser
 
@@ -275,9 +281,19 @@ def _denoise(args) -> int:
             f"{args.posterior}: has no posterior.nc (a tls fit has no posterior); fit with "
             "--method map or nuts"
         )
+    samples = None
+    if not args.project_suspect and (args.posterior / "samples.csv").exists():
+        import pandas as pd
+
+        samples = pd.read_csv(args.posterior / "samples.csv", dtype={"demo": str})
     try:
         table, result = denoise(
-            task, demos, posterior, n_draws=args.draws, max_distance=args.max_distance
+            task,
+            demos,
+            posterior,
+            n_draws=args.draws,
+            max_distance=args.max_distance,
+            samples=samples,
         )
     except InputError as err:
         raise InputError(f"{args.data}: {err}") from None
@@ -288,6 +304,12 @@ def _denoise(args) -> int:
         f"{counts['projected']} projected, {counts['free']} in free space passed through, "
         f"{counts['far']} moved more than {args.max_distance:g} noise sds (marked 'far': check "
         f"their state labels or the surfaces' flags), {counts['failed']} failed (kept as measured)"
+        + (
+            f", {counts['suspect']} set aside by the robust fit passed through as 'suspect' "
+            "(--project-suspect projects them)"
+            if counts["suspect"]
+            else ""
+        )
     )
     print(f"wrote {args.out}")
     return 0

@@ -23,7 +23,12 @@ Every sample is kept. Its ``status`` is
 * ``failed``: the projection reached the surfaces for fewer than half of the
   draws (:data:`MIN_CONVERGED`); the denoised columns then hold the
   measurement and the sds are NaN. Otherwise mean and sd are over the draws
-  whose projection converged (the ``draws`` column counts them).
+  whose projection converged (the ``draws`` column counts them);
+* ``suspect``: a sample that the robust fit did not explain by its label (a
+  ``p_outlier`` of at least 0.5 in the fit's ``samples.csv``: mislabelled or a
+  glitch, :mod:`cspace_bayes.robust`), passed through unprojected (sds NaN, no
+  draws) unless asked for: projected onto its label's surfaces it would move
+  along a wrong state.
 """
 
 from __future__ import annotations
@@ -62,11 +67,14 @@ __all__ = [
     "denoised_table",
     "path_draws",
     "posterior_draws",
+    "suspect_samples",
     "write_denoised",
 ]
 
 COORDINATES = COORDINATE_NAMES
-STATUSES = ("free", "projected", "far", "failed")
+STATUSES = ("free", "projected", "far", "failed", "suspect")
+#: A sample of ``samples.csv`` with a ``p_outlier`` of at least this is ``suspect``.
+SUSPECT_P = 0.5
 #: Default limit on the Mahalanobis distance moved, in noise sds. At the truth
 #: the squared distance of a k-constraint sample is χ² with k degrees of freedom:
 #: beyond 5 sds is a chance of about 2e-5 for k = 3.
@@ -202,6 +210,7 @@ def denoise_configurations(
     draws: np.ndarray,
     *,
     max_distance: float = MAX_DISTANCE,
+    suspect: np.ndarray | None = None,
 ) -> Denoised:
     """Project configurations onto their states' C-surfaces, once per posterior draw.
 
@@ -219,6 +228,8 @@ def denoise_configurations(
         ``(b, c, d, e, f)`` per draw and constraint (see :func:`posterior_draws`).
     max_distance : float
         Samples moved further than this many noise sds are marked ``far``.
+    suspect : array of bool, shape (n,), optional
+        Samples to pass through unprojected, as ``suspect`` (see the module's text).
 
     Returns
     -------
@@ -239,6 +250,9 @@ def denoise_configurations(
     noise_sd = task.metric_noise_sd
     n, s = len(q), len(draws)
     out = np.broadcast_to(q, (s, n, 4)).copy()
+    held = np.zeros(n, dtype=bool) if suspect is None else np.asarray(suspect, dtype=bool)
+    held = held & mask.any(axis=1)  # free space explains any sample
+    mask[held] = 0.0  # not projected
     contact = mask.any(axis=1)
     used = np.full(n, s)
     if contact.any():
@@ -270,6 +284,9 @@ def denoise_configurations(
     status = np.where(contact, "projected", "free").astype("<U9")
     status[contact & (distance > max_distance)] = "far"
     status[failed] = "failed"
+    status[held] = "suspect"
+    sd[held], distance[held], used[held] = np.nan, np.nan, 0
+    out[:, held] = np.nan
     return Denoised(q=mean, sd=sd, distance=distance, status=status, draws=out, converged=used)
 
 
@@ -280,6 +297,7 @@ def denoise(
     *,
     n_draws: int | None = DEFAULT_DRAWS,
     max_distance: float = MAX_DISTANCE,
+    samples: pd.DataFrame | None = None,
 ) -> tuple[pd.DataFrame, Denoised]:
     """Denoise demonstrations with a posterior; the table of ``cspace-bayes denoise``.
 
@@ -294,6 +312,9 @@ def denoise(
         Posterior draws to project with.
     max_distance : float
         See :func:`denoise_configurations`.
+    samples : pandas.DataFrame, optional
+        A robust fit's ``samples.csv`` table (:attr:`FitResult.samples`): its rows with
+        a ``p_outlier`` of at least 0.5, matched by ``demo`` and ``t``, are ``suspect``.
 
     Returns
     -------
@@ -318,9 +339,23 @@ def denoise(
     demos = data if isinstance(data, Demonstrations) else demonstrations_from_frame(data, task)
     names, draws = posterior_draws(posterior, n_draws)
     result = denoise_configurations(
-        task, demos.q, demos.state, names, draws, max_distance=max_distance
+        task,
+        demos.q,
+        demos.state,
+        names,
+        draws,
+        max_distance=max_distance,
+        suspect=None if samples is None else suspect_samples(demos, samples),
     )
     return denoised_table(task, demos, result), result
+
+
+def suspect_samples(demos: Demonstrations, samples: pd.DataFrame) -> np.ndarray:
+    """Which of ``demos``' samples a robust fit's ``samples.csv`` table calls suspect (a
+    ``p_outlier`` of at least 0.5), matched by ``demo`` and ``t``; a sample it lacks is not."""
+    suspect = samples[samples.p_outlier >= SUSPECT_P]
+    keys = set(zip(suspect.demo.astype(str), suspect.t.astype(float), strict=True))
+    return np.array([(d, t) in keys for d, t in zip(demos.demo, demos.t, strict=True)])
 
 
 def denoised_table(task: Task, demos: Demonstrations, result: Denoised) -> pd.DataFrame:
