@@ -242,3 +242,27 @@ def test_denoise_passes_the_set_aside_samples_through_as_suspect(glitched_fit, t
     again = pd.read_csv(tmp_path / "e.csv")
     assert not (again.status == "suspect").any()
     assert set(again.status[suspect]) <= {"far", "projected"}
+
+
+@pytest.mark.slow
+def test_the_report_marks_the_set_aside_samples(glitched_fit):
+    from cspace_bayes.report import report_html
+
+    _, result, _, loaded = glitched_fit
+    for fit in (result, loaded):  # from the fit, and from its folder read back
+        assert report_html(fit).count("<img") >= 2
+    # The cross is drawn on the residual figure: compare with the figure without it.
+    from cspace_bayes.denoise import suspect_samples
+    from cspace_bayes.report import residual_figure
+
+    suspect = suspect_samples(result.problem.demos, result.samples)
+    m = 0
+    mine = suspect[result.problem.data_set(m)]
+    assert mine.sum() >= 3
+    fig = residual_figure(result.problem, m, result.params[m], suspect=mine)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "set aside (samples.csv)" in labels
+    plain = residual_figure(result.problem, m, result.params[m])
+    assert "set aside (samples.csv)" not in [
+        t.get_text() for t in plain.axes[0].get_legend().get_texts()
+    ]

@@ -50,6 +50,7 @@ STATUS_COLOUR = {
     "ok": "#1a7f37",
     "needs_more_demonstration": "#b35900",
     "not_converged": "#c62828",
+    "check_samples": "#7b1fa2",
     "unchecked": "#6e6e6e",
 }
 VARIABLES = COORDINATE_NAMES
@@ -128,7 +129,7 @@ def _phi_grid(model, q, params):
     return np.asarray(jax.vmap(over_q, (None, 0))(jnp.asarray(q), jnp.asarray(params)))
 
 
-def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None):
+def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None, suspect=None):
     """Residuals of constraint ``m``'s data set on its estimated surface, per variable.
 
     Parameters
@@ -145,6 +146,9 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None):
     truth : array_like, shape (5,), optional
         The true parameters: their offset φ(q; truth) − φ(q; estimate) along the
         same sweep is drawn as a dashed line.
+    suspect : array of bool, optional
+        Per sample of the data set (in :meth:`Problem.data_set` order), whether a
+        robust fit set it aside: every such sample is drawn as a cross.
 
     Returns
     -------
@@ -198,6 +202,16 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None):
             lw=0,
             label="data",
         )
+        if suspect is not None and np.any(suspect):
+            ax.scatter(
+                q[suspect, j] * factor,
+                residual[suspect] * 1e3,
+                s=14,
+                marker="x",
+                color="#7b1fa2",
+                lw=0.8,
+                label="set aside (samples.csv)",
+            )
         ax.axhline(0.0, color="black", lw=0.6)
         ax.set_xlabel(f"{name} ({unit})")
     np.atleast_1d(axes)[0].set_ylabel("φ (mm)")
@@ -385,7 +399,7 @@ def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
     str
         A complete HTML document with no external resources.
     """
-    from cspace_bayes.denoise import posterior_draws
+    from cspace_bayes.denoise import posterior_draws, suspect_samples
 
     problem = result.problem
     names = problem.constraints
@@ -397,12 +411,16 @@ def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
         post_names, all_draws = posterior_draws(result.posterior, BAND_DRAWS)
         draws = all_draws[:, [post_names.index(n) for n in names]]
 
+    set_aside = None
+    if result.samples is not None and result.samples.p_outlier.notna().any():
+        set_aside = suspect_samples(problem.demos, result.samples)  # matched by demo and t
     figures = []
     for m, name in enumerate(names):
         status = flags.loc[name, "status"]
         band = None if draws is None else draws[:, m]
         true = None if truth is None else truth.loc[name].to_numpy()
-        parts = [_png(residual_figure(problem, m, est[m], band, true))]
+        suspect = None if set_aside is None else set_aside[problem.data_set(m)]
+        parts = [_png(residual_figure(problem, m, est[m], band, true, suspect))]
         if result.posterior is not None and status == "needs_more_demonstration":
             parts.append(_png(_arviz_figure("pair", result.posterior, name)))
         if result.posterior is not None and status == "not_converged":
