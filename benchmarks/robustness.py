@@ -13,8 +13,9 @@ done), then the pooled figures:
 - the share of constraints whose b, c or d is more than 4 of its own sds from the
   truth, and the 90 % coverage of b, c, d and angle;
 - detection: of the corrupted samples whose true configuration is over 5 noise sds
-  from its labelled state's true surfaces, the share with ``p_outlier`` >= 0.5; of the
-  clean samples, the share with ``p_outlier`` >= 0.5.
+  from its labelled state's true surfaces (label lag only: a glitch's true
+  configuration is on its surfaces), and of those whose measurement is, the share
+  with ``p_outlier`` >= 0.5; of the clean samples, the share with ``p_outlier`` >= 0.5.
 
 Seeds from 1000 up are the validation set: report on them, tune nothing on them.
 """
@@ -73,10 +74,17 @@ def _rows(seed: int, method: str) -> pd.DataFrame:
     order = np.concatenate([s.samples for s in on_truth.states])
     rows_of = on_truth.demos.frame.index.to_numpy()
     distance[rows_of[order]] = np.sqrt(np.concatenate(squared_distances(layout, flat)))
+    # And the measured configurations' (a glitch's true configuration is on its surfaces).
+    measured = _problem(sim.task, hit.sim.demonstrations)
+    seen = np.zeros(len(true_frame))
+    order = np.concatenate([s.samples for s in measured.states])
+    rows_of = measured.demos.frame.index.to_numpy()
+    seen[rows_of[order]] = np.sqrt(np.concatenate(squared_distances(make_layout(measured), flat)))
     samples = robust.samples
     detected = samples.p_outlier.fillna(0.0).to_numpy() >= 0.5
     corrupted = hit.corrupted != ""
     far = corrupted & (distance > 5)
+    far_measured = corrupted & (seen > 5)
     out = []
     for name, result in (("clean", reference), ("robust", robust)):
         estimates = result.estimates()
@@ -106,6 +114,8 @@ def _rows(seed: int, method: str) -> pd.DataFrame:
                         "seconds": clean_seconds if name == "clean" else robust_seconds,
                         "far_corrupted": int(far.sum()),
                         "far_detected": int((far & detected).sum()),
+                        "far_measured": int(far_measured.sum()),
+                        "far_measured_detected": int((far_measured & detected).sum()),
                         "clean_samples": int((~corrupted).sum()),
                         "clean_flagged": int((~corrupted & detected).sum()),
                     }
@@ -129,8 +139,10 @@ def _summary(table: pd.DataFrame) -> None:
         print(f"90 % coverage ({f}): {g.covered.mean():.3f}")
     scenes = table.drop_duplicates("scene")
     print(
-        f"far corrupted samples detected: {scenes.far_detected.sum()} of "
-        f"{scenes.far_corrupted.sum()}; clean samples flagged: {scenes.clean_flagged.sum()} "
+        f"corrupted samples whose true configuration is > 5 sds off its label's true "
+        f"surfaces, detected: {scenes.far_detected.sum()} of {scenes.far_corrupted.sum()}; "
+        f"whose measurement is: {scenes.far_measured_detected.sum()} of "
+        f"{scenes.far_measured.sum()}; clean samples flagged: {scenes.clean_flagged.sum()} "
         f"of {scenes.clean_samples.sum()}"
     )
     seconds = table.drop_duplicates(["scene", "fit"]).groupby("fit").seconds.median()
