@@ -266,3 +266,24 @@ def test_the_report_marks_the_set_aside_samples(glitched_fit):
     assert "set aside (samples.csv)" not in [
         t.get_text() for t in plain.axes[0].get_legend().get_texts()
     ]
+
+
+def test_the_sample_table_is_in_the_files_order_whatever_the_sharing(clean):
+    from cspace_bayes.likelihood import squared_distances
+    from cspace_bayes.sample_results import sample_table
+
+    joint = make_layout(clean)
+    x = _truth_flat(joint)
+    table = sample_table(clean, joint, x)
+    assert tuple(table.columns) == SAMPLE_COLUMNS and len(table) == len(clean.demos)
+    assert table.p_outlier.isna().all() and (table.suggested_state == "").all()
+    order = np.concatenate([s.samples for s in clean.states])
+    expected = np.sqrt(np.concatenate(squared_distances(joint, x)))
+    rows = clean.demos.frame.index.to_numpy()[order]
+    np.testing.assert_allclose(table.distance.to_numpy()[rows], expected, rtol=1e-10)
+    assert (table.distance[table.state == "2"] == 0).all()  # free space
+    # Independent sharing: one vertex per constraint, the same parameters.
+    independent = make_layout(clean, "independent")
+    x_ind = np.r_[x[:2], x[:2], x[2:6]]  # (c, d) of each constraint's vertex, then the edges
+    again = sample_table(clean, independent, x_ind)
+    np.testing.assert_allclose(again.distance, table.distance, rtol=1e-10)

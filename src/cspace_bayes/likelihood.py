@@ -49,6 +49,7 @@ __all__ = [
     "noise_covariance",
     "squared_distances",
     "state_gradients",
+    "state_residual",
     "whiten_logdet",
     "whitened_residuals",
 ]
@@ -121,7 +122,7 @@ class Layout:
     batches: tuple[Batch, ...] | None = None  # the fast path, when every model is linear
     #: The robust likelihood's settings (:class:`cspace_bayes.robust.Robust`), or None.
     robust: object = _static(default=None)
-    #: Its per-sample arrays (:class:`cspace_bayes.robust.Samples`), or None.
+    #: Its per-sample arrays (:class:`cspace_bayes.robust.RobustSamples`), or None.
     robust_samples: object = None
     #: Its nuisance parameters when they are held fixed (the parameter vector then
     #: holds the features alone), or None.

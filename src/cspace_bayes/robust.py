@@ -74,7 +74,7 @@ __all__ = [
     "SCALE_PRIOR_SD",
     "WEIGHT_PRIOR",
     "Robust",
-    "Samples",
+    "RobustSamples",
     "alternative_labels",
     "component_terms",
     "explained_layout",
@@ -214,7 +214,7 @@ def nuisance_log_prior(layout: Layout, x):
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class Samples:
+class RobustSamples:
     r"""Every sample of the layout's groups, in their order, with the constraints of its
     labelled and its alternative state in ``slots`` padded slots.
 
@@ -231,14 +231,9 @@ class Samples:
     used: np.ndarray
     alternative: np.ndarray
 
-    @property
-    def count(self) -> np.ndarray:
-        """How many constraints each state holds, (2, n)."""
-        return self.used.sum(axis=1)
 
-
-def robust_samples(layout: Layout, alternatives: list) -> Samples:
-    """The :class:`Samples` of ``layout``'s groups; ``alternatives`` gives, per group, each
+def robust_samples(layout: Layout, alternatives: list) -> RobustSamples:
+    """The :class:`RobustSamples` of ``layout``'s groups; ``alternatives`` gives, per group, each
     sample's alternative state's constraint indices (a tuple, ``()`` for free space)
     or ``None``.
 
@@ -272,10 +267,10 @@ def robust_samples(layout: Layout, alternatives: list) -> Samples:
                 jac[side, j, :, :, i] = derivatives[i]
                 constraint[side, j, i] = c
                 used[side, j, i] = 1.0
-    return Samples(xi, jac, constraint, used, alternative)
+    return RobustSamples(xi, jac, constraint, used, alternative)
 
 
-def _state_terms(samples: Samples, side: int, betas_t, noise_var, noise_var0, log_w: float):
+def _state_terms(samples: RobustSamples, side, betas_t, noise_var, noise_var0, log_width):
     """Per sample: ``log f_s + 4 log W`` (n,) of one side's state, and its D² (n,)."""
     used = samples.used[side]  # (slots, n)
     betas = betas_t[:, samples.constraint[side]]  # (5, slots, n)
@@ -285,7 +280,7 @@ def _state_terms(samples: Samples, side: int, betas_t, noise_var, noise_var0, lo
     pad = (1.0 - used)[:, None] * jnp.eye(used.shape[0])[:, :, None]  # unit variance
     e, logdet = whiten_logdet(r, noise_covariance(g, noise_var) + pad)
     d2 = jnp.sum(e**2, axis=1)
-    value = jnp.sum(used, axis=0) * (log_w - 0.5 * math.log(2 * math.pi)) - 0.5 * d2
+    value = jnp.sum(used, axis=0) * (log_width - 0.5 * math.log(2 * math.pi)) - 0.5 * d2
     if noise_var0 is not None:
         _, logdet0 = whiten_logdet(r, noise_covariance(g, noise_var0) + pad)
         value = value - 0.5 * (logdet - logdet0)

@@ -13,11 +13,18 @@ from __future__ import annotations
 
 from statistics import NormalDist
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.likelihood import Layout, squared_distances
+from cspace_bayes.likelihood import (
+    Layout,
+    constraint_params,
+    noise_covariance,
+    state_residual,
+    whiten_logdet,
+)
 from cspace_bayes.models import COORDINATE_NAMES
 from cspace_bayes.problem import Problem
 from cspace_bayes.robust import (
@@ -41,21 +48,20 @@ def sample_table(problem: Problem, layout: Layout, x) -> pd.DataFrame:
     distance = np.zeros(n)
     p_outlier = np.full(n, np.nan)
     suggested = np.full(n, "", dtype=object)
+    noise_var = np.asarray(layout.noise_var)
     if layout.robust is not None:
         log_scale, _ = nuisance_values(layout, jnp.asarray(x))
-        if layout.robust.mixture:
-            p, d2 = responsibilities(layout, x)
-            p_outlier[:] = 0.0  # free space explains any sample
-            p_outlier[order] = 1.0 - p[:, 0]
-            across = alternative_labels(demos.demo, demos.state)[order]
-            best = (p[:, 1] > p[:, 0]) & (p[:, 1] >= p[:, 2])
-            suggested[order[best]] = across[best]
-        else:
-            plain = layout.replace(robust=None, robust_samples=None, nuisance=None)
-            scaled = np.asarray(layout.noise_var) * np.exp(2 * np.asarray(log_scale))
-            d2 = np.concatenate(squared_distances(plain.replace(noise_var=scaled), x))
+        noise_var = noise_var * np.exp(2 * np.asarray(log_scale))
+    if layout.robust is not None and layout.robust.mixture:
+        p, d2 = responsibilities(layout, x)
+        p_outlier[:] = 0.0  # free space explains any sample
+        p_outlier[order] = 1.0 - p[:, 0]
+        across = alternative_labels(demos.demo, demos.state)[order]
+        best = (p[:, 1] > p[:, 0]) & (p[:, 1] >= p[:, 2])
+        suggested[order[best]] = across[best]
     else:
-        d2 = np.concatenate(squared_distances(layout, x)) if len(order) else np.zeros(0)
+        params = np.asarray(constraint_params(layout, jnp.asarray(x)))
+        d2 = _squared_distances(problem, params, noise_var)
     distance[order] = np.sqrt(np.maximum(d2, 0.0))
     frame = pd.DataFrame(
         {
@@ -69,6 +75,22 @@ def sample_table(problem: Problem, layout: Layout, x) -> pd.DataFrame:
         index=demos.frame.index,
     )
     return frame.sort_index().reset_index(drop=True)  # the file's row order
+
+
+def _squared_distances(problem: Problem, params: np.ndarray, noise_var) -> np.ndarray:
+    """Each contact sample's squared Mahalanobis distance to its state's surfaces with the
+    constraints' ``params`` (m, 5), in the order of ``problem.states``' samples (whatever
+    the features' sharing made of the parameters)."""
+    out = []
+    for state in problem.states:
+        phis = tuple(problem.models[c].phi for c in state.constraints)
+        residual = state_residual(phis, [jnp.asarray(params[c]) for c in state.constraints])
+        q = jnp.asarray(problem.q[state.samples])
+        r = jax.vmap(residual)(q).T
+        g = jnp.moveaxis(jax.vmap(jax.jacfwd(residual))(q), 0, -1)
+        e, _ = whiten_logdet(r, noise_covariance(g, jnp.asarray(noise_var)))
+        out.append(np.asarray(jnp.sum(e**2, axis=1)))
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def noise_table(problem: Problem, layout: Layout, flat, cov) -> pd.DataFrame | None:
