@@ -509,6 +509,8 @@ def _fit(args) -> int:
         print(table.to_string(index=False, na_rep="", float_format=lambda v: f"{v:9.4f}"))
     written = ", ".join(
         ["summary.csv", "flags.csv", "task.toml", "demonstrations.csv"]
+        + (["samples.csv"] if result.samples is not None else [])
+        + (["noise_scales.csv"] if result.noise is not None else [])
         + (["posterior.nc"] if result.posterior is not None else [])
         + ([] if args.no_report else ["report.html"])
     )
