@@ -252,10 +252,10 @@ def test_the_report_marks_the_set_aside_samples(glitched_fit):
     for fit in (result, loaded):  # from the fit, and from its folder read back
         assert report_html(fit).count("<img") >= 2
     # The cross is drawn on the residual figure: compare with the figure without it.
-    from cspace_bayes.denoise import suspect_samples
     from cspace_bayes.report import residual_figure
+    from cspace_bayes.sample_results import set_aside_samples
 
-    suspect = suspect_samples(result.problem.demos, result.samples)
+    suspect = set_aside_samples(result.problem.demos, result.samples)
     m = 0
     mine = suspect[result.problem.data_set(m)]
     assert mine.sum() >= 3

@@ -53,6 +53,7 @@ from cspace_bayes.outputs import (
     write_file_atomically,
 )
 from cspace_bayes.projection import project
+from cspace_bayes.sample_results import set_aside_samples
 from cspace_bayes.surfaces import MAX_SLOTS, slot_residual
 from cspace_bayes.task import Task
 
@@ -67,14 +68,11 @@ __all__ = [
     "denoised_table",
     "path_draws",
     "posterior_draws",
-    "suspect_samples",
     "write_denoised",
 ]
 
 COORDINATES = COORDINATE_NAMES
 STATUSES = ("free", "projected", "far", "failed", "suspect")
-#: A sample of ``samples.csv`` with a ``p_outlier`` of at least this is ``suspect``.
-SUSPECT_P = 0.5
 #: Default limit on the Mahalanobis distance moved, in noise sds. At the truth
 #: the squared distance of a k-constraint sample is χ² with k degrees of freedom:
 #: beyond 5 sds is a chance of about 2e-5 for k = 3.
@@ -345,17 +343,9 @@ def denoise(
         names,
         draws,
         max_distance=max_distance,
-        suspect=None if samples is None else suspect_samples(demos, samples),
+        suspect=None if samples is None else set_aside_samples(demos, samples),
     )
     return denoised_table(task, demos, result), result
-
-
-def suspect_samples(demos: Demonstrations, samples: pd.DataFrame) -> np.ndarray:
-    """Which of ``demos``' samples a robust fit's ``samples.csv`` table calls suspect (a
-    ``p_outlier`` of at least 0.5), matched by ``demo`` and ``t``; a sample it lacks is not."""
-    suspect = samples[samples.p_outlier >= SUSPECT_P]
-    keys = set(zip(suspect.demo.astype(str), suspect.t.astype(float), strict=True))
-    return np.array([(d, t) in keys for d, t in zip(demos.demo, demos.t, strict=True)])
 
 
 def denoised_table(task: Task, demos: Demonstrations, result: Denoised) -> pd.DataFrame:

@@ -21,8 +21,9 @@ Three kinds of check give each constraint a status (``flags.csv``):
 * **samples** (``map`` and ``nuts`` with the robust likelihood's mixture,
   :mod:`cspace_bayes.robust`): the constraint's data set holds samples that the
   model calls mislabelled (explained best by the state across their nearest
-  transition) or glitches (a ``p_outlier`` of at least :data:`SUSPECT_P` in
-  ``samples.csv``); their counts and time ranges go in ``reasons``.
+  transition) or glitches (a ``p_outlier`` of at least
+  :data:`~cspace_bayes.sample_results.SET_ASIDE_P` in ``samples.csv``); their counts
+  and time ranges go in ``reasons``.
 
 A constraint failing a determination check is ``needs_more_demonstration`` (more
 data is the fix; convergence, fit and sample figures are listed in its reasons
@@ -49,8 +50,9 @@ from cspace_bayes.advice import advise
 from cspace_bayes.dependence import dependent_text
 from cspace_bayes.misfit import misfit_text
 from cspace_bayes.results import FLAG_COLUMNS, FitResult
+from cspace_bayes.sample_results import SET_ASIDE_P
 
-__all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "SIGN_RULES", "SUSPECT_P", "check"]
+__all__ = ["BFMI_MIN", "ESS_MIN", "RHAT_MAX", "SIGN_RULES", "check"]
 
 RHAT_MAX = 1.01
 ESS_MIN = 400
@@ -59,9 +61,6 @@ BFMI_MIN = 0.3
 #: moved the prior: where data determine a length, its sd is far below the prior's L.
 #: The flags and the fit's undetermined warning both use it.
 PRIOR_SHARE = 0.5
-#: A sample whose ``p_outlier`` is at least this is one the model does not explain by
-#: its label (more likely than not).
-SUSPECT_P = 0.5
 
 
 def _ranges(result: FitResult, m: int) -> str:
@@ -134,7 +133,7 @@ def _suspects(result: FitResult, m: int) -> list[str]:
     if table is None or table.p_outlier.isna().all():
         return []
     labels = result.problem.states_of(m)
-    mine = table[table.state.isin(labels) & (table.p_outlier >= SUSPECT_P)]
+    mine = table[table.state.isin(labels) & (table.p_outlier >= SET_ASIDE_P)]
     if mine.empty:
         return []
     relabel = mine[mine.suggested_state != ""]
@@ -148,7 +147,7 @@ def _suspects(result: FitResult, m: int) -> list[str]:
     if len(glitch):
         parts.append(f"{len(glitch)} sample(s) that no state explains ({_time_ranges(glitch)})")
     return [
-        f"{' and '.join(parts)}: set aside by the robust fit (p_outlier ≥ {SUSPECT_P:g}); "
+        f"{' and '.join(parts)}: set aside by the robust fit (p_outlier ≥ {SET_ASIDE_P:g}); "
         "check their labels or the tracker there (samples.csv)"
     ]
 

@@ -251,6 +251,8 @@ def fit(
         loose=(samples.loose_features, samples.loose_constraints),
     )
     stats = posterior_stats(posterior, problem.constraints)
+    needed = spec is not None or samples.loose_constraints
+    laplace = laplace_cov(layout, found) if needed else None  # (flat covariance, sds)
     result = FitResult(
         method="nuts",
         problem=problem,
@@ -264,7 +266,7 @@ def fit(
         state_fit=fitness,
         dependence=pairs,
         samples=sample_table(problem, layout, found.flat),
-        noise=noise_table(problem, layout, found.flat, laplace_cov(layout, found)[0]),
+        noise=None if spec is None else noise_table(problem, layout, found.flat, laplace[0]),
     )
     check_sd = result.sd
     if samples.loose_constraints:
@@ -272,7 +274,7 @@ def fit(
         # NUTS sds understate the width; the check takes the Laplace sds where larger.
         loose = [result.constraints.index(c) for c in samples.loose_constraints]
         check_sd = result.sd.copy()
-        check_sd[loose] = np.maximum(check_sd[loose], laplace_cov(layout, found)[1][loose])
+        check_sd[loose] = np.maximum(check_sd[loose], laplace[1][loose])
     return _finish(
         result, issues + _undetermined_issue(result, check_sd, samples.loose_constraints)
     )

@@ -399,7 +399,8 @@ def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
     str
         A complete HTML document with no external resources.
     """
-    from cspace_bayes.denoise import posterior_draws, suspect_samples
+    from cspace_bayes.denoise import posterior_draws
+    from cspace_bayes.sample_results import set_aside_samples
 
     problem = result.problem
     names = problem.constraints
@@ -413,7 +414,7 @@ def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
 
     set_aside = None
     if result.samples is not None and result.samples.p_outlier.notna().any():
-        set_aside = suspect_samples(problem.demos, result.samples)  # matched by demo and t
+        set_aside = set_aside_samples(problem.demos, result.samples)  # matched by demo and t
     figures = []
     for m, name in enumerate(names):
         status = flags.loc[name, "status"]

@@ -33,8 +33,19 @@ from cspace_bayes.robust import (
     responsibilities,
 )
 
-__all__ = ["NOISE_COLUMNS", "SAMPLE_COLUMNS", "noise_table", "sample_table"]
+__all__ = [
+    "NOISE_COLUMNS",
+    "SAMPLE_COLUMNS",
+    "SET_ASIDE_P",
+    "noise_table",
+    "sample_table",
+    "set_aside_samples",
+]
 
+#: A sample whose ``p_outlier`` is at least this is one the model does not explain by its
+#: label (more likely than not): the flags name it, the report marks it and denoise
+#: passes it through as ``suspect``.
+SET_ASIDE_P = 0.5
 SAMPLE_COLUMNS = ("demo", "t", "state", "distance", "p_outlier", "suggested_state")
 NOISE_COLUMNS = ("coordinate", "stated_sd", "inferred", "scale", "sd", "q05", "q95")
 
@@ -118,3 +129,12 @@ def noise_table(problem: Problem, layout: Layout, flat, cov) -> pd.DataFrame | N
             "q95": np.exp(log_scale + z * sd),
         }
     )
+
+
+def set_aside_samples(demos, samples: pd.DataFrame) -> np.ndarray:
+    """Which of ``demos``' samples a robust fit's ``samples.csv`` table sets aside (a
+    ``p_outlier`` of at least :data:`SET_ASIDE_P`), matched by ``demo`` and ``t``; a
+    sample it lacks is not."""
+    kept = samples[samples.p_outlier >= SET_ASIDE_P]
+    keys = set(zip(kept.demo.astype(str), kept.t.astype(float), strict=True))
+    return np.array([(d, t) in keys for d, t in zip(demos.demo, demos.t, strict=True)])
