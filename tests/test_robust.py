@@ -287,3 +287,21 @@ def test_the_sample_table_is_in_the_files_order_whatever_the_sharing(clean):
     x_ind = np.r_[x[:2], x[:2], x[2:6]]  # (c, d) of each constraint's vertex, then the edges
     again = sample_table(clean, independent, x_ind)
     np.testing.assert_allclose(again.distance, table.distance, rtol=1e-10)
+
+
+@pytest.mark.slow
+def test_nuts_with_the_robust_likelihood_samples_given_the_nuisance(glitched_fit):
+    import warnings
+
+    import cspace_bayes as cb
+
+    _, mapped, _, _ = glitched_fit
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", cb.FitWarning)
+        result = cb.fit(mapped.problem, "nuts", chains=2, draws=100, warmup=100, seed=1)
+    assert result.posterior.posterior["b"].dims == ("chain", "draw", "constraint")
+    assert result.posterior.posterior.attrs["loose_features"] == ""  # one block
+    pd.testing.assert_frame_equal(result.samples, mapped.samples)  # both at the mode
+    pd.testing.assert_frame_equal(result.noise, mapped.noise)
+    z = np.abs(result.params - mapped.params)[:, :3] / mapped.sd[:, :3]
+    assert z.max() < 1.0, z  # near the map estimate
