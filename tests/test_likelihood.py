@@ -34,6 +34,22 @@ def truth(spindle, problem):
     return spindle.truth.set_index("constraint").loc[list(problem.constraints)].to_numpy()
 
 
+@pytest.fixture(scope="module")
+def thin(spindle):
+    """Every fourth sample of five of the spindle's states (one to three constraints each)
+    and its free space: for the checks of one computation against another, which hold
+    exactly on any data, with fewer groups to compile."""
+    df = spindle.demonstrations
+    keep = df.state.isin(["2", "21", "27", "55", "47", "1"])  # "2": free space
+    frame = df[keep].iloc[::4]
+    return build_problem(spindle.task, demonstrations_from_frame(frame, spindle.task))
+
+
+@pytest.fixture(scope="module")
+def thin_truth(spindle, thin):
+    return spindle.truth.set_index("constraint").loc[list(thin.constraints)].to_numpy()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["joint", "independent"])
 def test_layout_reproduces_every_constraint(problem, truth, mode):
@@ -58,12 +74,10 @@ def test_noise_free_data_have_zero_misfit_at_the_truth(spindle, problem, truth):
 
 
 @pytest.mark.slow
-def test_first_order_term_is_the_exact_mahalanobis_distance_to_the_intersection(
-    spindle, problem, truth
-):
+def test_first_order_term_is_the_exact_mahalanobis_distance_to_the_intersection(thin, thin_truth):
     """Against the exact nearest point on M_i (projection in the metric of Σ)."""
-    layout = make_layout(problem, "joint", fast=False)  # per-group terms, in group order
-    flat = jnp.asarray(true_flat(layout, truth))
+    layout = make_layout(thin, "joint", fast=False)  # per-group terms, in group order
+    flat = jnp.asarray(true_flat(layout, thin_truth))
     terms = jax.jit(lambda x: log_likelihood(layout, x, per_sample=True))(flat)
     params = constraint_params(layout, flat)
     sigma = jnp.diag(jnp.asarray(layout.noise_var))
@@ -111,24 +125,30 @@ def test_kcr_bound_shrinks_with_data_and_sharing(problem, truth):
     assert kj.sd[names.index("b-10"), :3].max() < 0.002
     assert kj.sd[names.index("c-15"), :3].max() > 0.004
     assert kj.sd[names.index("c-13"), :3].max() > 0.004
-    # Twice the data: information doubles, so the bound falls by √2 (up to the weak prior).
+
+
+@pytest.mark.slow
+def test_twice_the_data_is_twice_the_information(thin, thin_truth):
+    """So the bound falls by √2 (up to the weak prior)."""
+    joint = make_layout(thin, "joint")
     doubled = joint.replace(
         groups=tuple(dataclasses.replace(g, q=np.r_[g.q, g.q]) for g in joint.groups),
         batches=None,  # the general path, which reads the groups
     )
-    info1 = fisher_information(joint, true_flat(joint, truth), 1e6)
-    info2 = fisher_information(doubled, true_flat(joint, truth), 1e6)
+    flat = true_flat(joint, thin_truth)
+    info1 = fisher_information(joint, flat, 1e6)
+    info2 = fisher_information(doubled, flat, 1e6)
     np.testing.assert_allclose(info2, 2 * info1, rtol=1e-9, atol=1e-6)
 
 
 @pytest.mark.slow
-def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(problem, truth):
+def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(thin, thin_truth):
     # I = Σ_i H_iᵀ (G_i Σ G_iᵀ)⁻¹ H_i written out per state with JAX's derivatives of φ,
     # against the Gram matrix of the held-covariance whitened residuals (both paths).
     from cspace_bayes.likelihood import noise_covariance, state_residual
 
-    fast, general = make_layout(problem, "joint"), make_layout(problem, "joint", fast=False)
-    flat = jnp.asarray(true_flat(fast, truth))
+    fast, general = make_layout(thin, "joint"), make_layout(thin, "joint", fast=False)
+    flat = jnp.asarray(true_flat(fast, thin_truth))
 
     @jax.jit
     def information(flat):
@@ -158,8 +178,8 @@ def test_fisher_information_is_the_sum_over_samples_of_h_s_inverse_h(problem, tr
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["joint", "independent"])
-def test_fast_path_equals_the_general_path(problem, mode, rng):
-    fast, general = make_layout(problem, mode), make_layout(problem, mode, fast=False)
+def test_fast_path_equals_the_general_path(thin, mode, rng):
+    fast, general = make_layout(thin, mode), make_layout(thin, mode, fast=False)
     assert fast.batches is not None and general.batches is None
     flat = jnp.asarray(rng.normal(size=fast.size) * 0.3)
 
@@ -172,19 +192,19 @@ def test_fast_path_equals_the_general_path(problem, mode, rng):
 
 
 @pytest.mark.slow
-def test_the_blockwise_hessian_is_jaxs(problem, truth, rng):
+def test_the_blockwise_hessian_is_jaxs(thin, thin_truth, rng):
     """The gradient and Hessian from each state's 5k × 5k blocks in β and the chain rule
     (``likelihood_derivatives``) against JAX's forward-over-reverse Hessian of the whole,
     at the truth and at a point far from it; the spindle's states hold 1 to 3
     constraints, so each kind of batch is checked. The mode search's derivatives of
     −log posterior add the prior's 1/L² on every length. The general path has no blocks."""
-    layout = make_layout(problem)
+    layout = make_layout(thin)
     assert sorted(b.xi.shape[0] for b in layout.batches) == [1, 2, 3]
     hessian = jax.jit(jax.hessian(lambda x: log_likelihood(layout, x)))
     gradient = jax.jit(jax.grad(lambda x: log_likelihood(layout, x)))
     precision = np.zeros(layout.size)
     precision[layout.length_index] = 1.0 / 0.5**2
-    for flat in (true_flat(layout, truth), rng.normal(size=layout.size) * 0.3):
+    for flat in (true_flat(layout, thin_truth), rng.normal(size=layout.size) * 0.3):
         flat = jnp.asarray(flat)
         expected_h, expected_g = np.asarray(hessian(flat)), np.asarray(gradient(flat))
         h_scale, g_scale = np.abs(expected_h).max(), np.abs(expected_g).max()
@@ -198,4 +218,4 @@ def test_the_blockwise_hessian_is_jaxs(problem, truth, rng):
         expected_g = precision * np.asarray(flat) - expected_g
         np.testing.assert_allclose(g, expected_g, rtol=1e-9, atol=1e-12 * g_scale)
     with pytest.raises(ValueError, match="fast path"):
-        likelihood_derivatives(make_layout(problem, fast=False), flat)
+        likelihood_derivatives(make_layout(thin, fast=False), flat)
