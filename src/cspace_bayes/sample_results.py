@@ -11,6 +11,7 @@ otherwise empty).
 
 from __future__ import annotations
 
+from functools import partial
 from statistics import NormalDist
 
 import jax
@@ -22,6 +23,7 @@ from cspace_bayes.likelihood import (
     Layout,
     constraint_params,
     noise_covariance,
+    squared_distances,
     state_residual,
     whiten_logdet,
 )
@@ -70,7 +72,11 @@ def sample_table(problem: Problem, layout: Layout, x) -> pd.DataFrame:
         across = alternative_labels(demos.demo, demos.state)[order]
         best = (p[:, 1] > p[:, 0]) & (p[:, 1] >= p[:, 2])
         suggested[order[best]] = across[best]
-    else:
+    elif [(g.label, g.constraints) for g in layout.groups] == [
+        (s.label, s.constraints) for s in problem.states
+    ]:  # one group per state, in order: the likelihood's own (compiled) pass
+        d2 = np.concatenate(squared_distances(layout, x)) if order.size else np.zeros(0)
+    else:  # independent sharing: its groups are the constraints' data sets
         params = np.asarray(constraint_params(layout, jnp.asarray(x)))
         d2 = _squared_distances(problem, params, noise_var)
     distance[order] = np.sqrt(np.maximum(d2, 0.0))
@@ -95,13 +101,24 @@ def _squared_distances(problem: Problem, params: np.ndarray, noise_var) -> np.nd
     out = []
     for state in problem.states:
         phis = tuple(problem.models[c].phi for c in state.constraints)
-        residual = state_residual(phis, [jnp.asarray(params[c]) for c in state.constraints])
-        q = jnp.asarray(problem.q[state.samples])
-        r = jax.vmap(residual)(q).T
-        g = jnp.moveaxis(jax.vmap(jax.jacfwd(residual))(q), 0, -1)
-        e, _ = whiten_logdet(r, noise_covariance(g, jnp.asarray(noise_var)))
-        out.append(np.asarray(jnp.sum(e**2, axis=1)))
+        d2 = _state_squared_distances(
+            phis,
+            jnp.asarray(params[list(state.constraints)]),
+            jnp.asarray(problem.q[state.samples]),
+            jnp.asarray(noise_var),
+        )
+        out.append(np.asarray(d2))
     return np.concatenate(out) if out else np.zeros(0)
+
+
+@partial(jax.jit, static_argnums=0)
+def _state_squared_distances(phis, params, q, noise_var):
+    """One state's samples' squared distances (one compiled function per kind of state)."""
+    residual = state_residual(phis, list(params))
+    r = jax.vmap(residual)(q).T
+    g = jnp.moveaxis(jax.vmap(jax.jacfwd(residual))(q), 0, -1)
+    e, _ = whiten_logdet(r, noise_covariance(g, noise_var))
+    return jnp.sum(e**2, axis=1)
 
 
 def noise_table(problem: Problem, layout: Layout, flat, cov) -> pd.DataFrame | None:
