@@ -331,25 +331,29 @@ _MODEL_INDEX = {name: k for k, name in enumerate(MODELS)}
 #: to 1e-9 and drawn again where a step count falls short.
 _PADDED_ITERATIONS = 12
 
+#: The row counts that padded paths are rounded up to (longer ones go in chunks of the
+#: last): few shapes, so few compilations.
+_PADDED_ROWS = (32, 256, 2048)
+
 #: The projection's metric where a segment holds θ: θ moves 10⁴ times less than y and z.
 _HOLD_THETA_METRIC = np.diag([1.0, 1.0, 1e-4, 0.001])
 
 
 @functools.cache
-def _slot_projector(metric: tuple, iterations: int = PROJECTION_ITERATIONS):
-    """A compiled ``(q_desired, params, model_index, mask, targets) -> q``: each row
-    carried onto ``{φ_k = target_k}`` (padded slots) in the diagonal metric ``metric``,
-    in ``iterations`` steps."""
-    metric = jnp.diag(jnp.asarray(metric))
+def _slot_projector(iterations: int = PROJECTION_ITERATIONS):
+    """A compiled ``(metric, q_desired, params, model_index, mask, targets) -> q``: each
+    row carried onto ``{φ_k = target_k}`` (padded slots) in the diagonal metric
+    ``metric`` (4,), in ``iterations`` steps; one compilation per row count, whatever
+    the metric."""
 
-    def one(q, p, k, m, target):
+    def one(metric, q, p, k, m, target):
         def residual(x):
             return slot_residual(_PHIS, x, p, k, m) - target * m
 
-        x, _ = project(residual, q, metric, m, iterations)
+        x, _ = project(residual, q, jnp.diag(metric), m, iterations)
         return x
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0, 0)))
 
 
 def _project_segment(
@@ -357,8 +361,9 @@ def _project_segment(
 ):
     """Project a segment's desired path onto the named C-surfaces at the given φ targets.
 
-    ``pad`` rounds the number of rows up to a power of two, at least 32 (repeating the
-    last), so that paths of many lengths share a few compiled projections. ``delta_weight``
+    ``pad`` rounds the number of rows up to one of :data:`_PADDED_ROWS` (repeating the
+    last), or to a multiple of the largest, so that paths of many lengths share three
+    compiled projections (each row is projected on its own, so padding changes no row). ``delta_weight``
     replaces the metric's weight of δ (0.001: how readily the projection moves δ; 0
     holds δ where the other coordinates can meet the surfaces).
     """
@@ -376,21 +381,28 @@ def _project_segment(
     padded[:, : len(names)] = targets
     rows = n
     if pad:
-        rows = max(32, 1 << (n - 1).bit_length())
+        rows = next((r for r in _PADDED_ROWS if n <= r), None)
+        rows = rows or -(-n // _PADDED_ROWS[-1]) * _PADDED_ROWS[-1]
         q_desired = np.concatenate([q_desired, np.repeat(q_desired[-1:], rows - n, axis=0)])
         padded = np.concatenate([padded, np.repeat(padded[-1:], rows - n, axis=0)])
     metric = np.diag(_HOLD_THETA_METRIC if hold_theta else _METRIC).copy()
     if delta_weight is not None:
         metric[3] = delta_weight
     # Padded (the catalogue's) paths take fewer steps; their scenes check the result.
-    out = _slot_projector(tuple(metric), _PADDED_ITERATIONS if pad else PROJECTION_ITERATIONS)(
-        jnp.asarray(q_desired),
-        jnp.broadcast_to(params, (rows, MAX_SLOTS, 5)),
-        jnp.broadcast_to(model_index, (rows, MAX_SLOTS)),
-        jnp.broadcast_to(mask, (rows, MAX_SLOTS)),
-        jnp.asarray(padded),
-    )
-    return np.array(out)[:n]
+    projector = _slot_projector(_PADDED_ITERATIONS if pad else PROJECTION_ITERATIONS)
+    chunk = _PADDED_ROWS[-1] if pad and rows > _PADDED_ROWS[-1] else rows
+    out = [
+        projector(
+            jnp.asarray(metric),
+            jnp.asarray(q_desired[start : start + chunk]),
+            jnp.broadcast_to(params, (chunk, MAX_SLOTS, 5)),
+            jnp.broadcast_to(model_index, (chunk, MAX_SLOTS)),
+            jnp.broadcast_to(mask, (chunk, MAX_SLOTS)),
+            jnp.asarray(padded[start : start + chunk]),
+        )
+        for start in range(0, rows, chunk)
+    ]
+    return np.concatenate([np.array(o) for o in out])[:n]
 
 
 def _uses_head(scene: Scene, name: str) -> bool:
