@@ -363,9 +363,9 @@ def _project_segment(
 
     ``pad`` rounds the number of rows up to one of :data:`_PADDED_ROWS` (repeating the
     last), or to a multiple of the largest, so that paths of many lengths share three
-    compiled projections (each row is projected on its own, so padding changes no row). ``delta_weight``
-    replaces the metric's weight of δ (0.001: how readily the projection moves δ; 0
-    holds δ where the other coordinates can meet the surfaces).
+    compiled projections (each row is projected on its own: padding changes no row).
+    ``delta_weight`` replaces the metric's weight of δ (0.001: how readily the projection
+    moves δ; 0 holds δ where the other coordinates can meet the surfaces).
     """
     n = len(q_desired)
     if not names:
