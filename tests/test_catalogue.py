@@ -38,6 +38,7 @@ def test_every_scene_keeps_the_guarantees(catalogue):
         assert _steps(path) < 0.05, scene.seed  # continuous paths: under 6 m/s at 120 Hz
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [4])
 def test_a_few_scenes_keep_the_guarantees(seed):
     scene = random_scene(seed)

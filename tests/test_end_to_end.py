@@ -40,6 +40,7 @@ def _with_model(task, model):
     return dataclasses.replace(task, constraints=constraints)
 
 
+@pytest.mark.slow
 def test_a_user_model_without_a_linear_form_fits_as_the_builtin_and_tls_refuses(user_model):
     sim = simulate_floor_wall(seed=2)
     task = _with_model(sim.task, user_model)

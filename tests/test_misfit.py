@@ -205,6 +205,7 @@ def test_a_good_fit_is_not_called_misfit(spindle_map):
     assert "searched again" not in result.mode.message
 
 
+@pytest.mark.slow
 def test_the_command_line_prints_the_misfit_and_writes_it_into_the_flags(tmp_path, capsys):
     from cspace_bayes.cli import main
     from cspace_bayes.task import task_to_toml

@@ -92,6 +92,7 @@ def test_a_tube_is_loose_and_the_anchored_offset_takes_it_out():
     assert loose_features(layout, anchored, 1.0) == ()
 
 
+@pytest.mark.slow
 def test_an_edges_coordinate_is_its_anchors_offset_and_the_map_keeps_volume(rng):
     """s = −φ_k(q̄_k) for each edge's anchor k (the constraint on it with the most
     samples, q̄_k their mean), the same flat vector as the plain map gives with b in
