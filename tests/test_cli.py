@@ -1,6 +1,7 @@
 """The command line end to end: the results files, one clear error, nothing half-written."""
 
 import io
+import math
 import os
 import shutil
 import subprocess
@@ -67,9 +68,13 @@ def test_fit_tls_writes_summary_and_flags(simulated, tmp_path, capsys):
     assert main(args) == 0
     summary = pd.read_csv(out / "summary.csv")
     assert tuple(summary.columns) == SUMMARY_COLUMNS
-    assert len(summary) == 10 * 5 and set(summary.parameter) == set("bcdef")
+    assert len(summary) == 10 * 6 and list(summary.parameter[:6]) == [*"bcdef", "angle"]
     assert (summary.method == "tls").all() and summary["mean"].notna().all()
     assert summary["sd"].isna().all()
+    rows = summary.set_index(["constraint", "parameter"])["mean"]
+    for name in summary.constraint.unique():  # the angle of the estimate's normal
+        angle = math.atan2(rows[(name, "f")], rows[(name, "e")])
+        assert rows[(name, "angle")] == pytest.approx(angle, abs=1e-12)
     flags = pd.read_csv(out / "flags.csv")
     assert tuple(flags.columns) == FLAG_COLUMNS
     assert flags.reasons.str.startswith("no check ran: method 'tls' gives no uncertainty").all()
@@ -156,6 +161,12 @@ def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
     assert (summary.method == "map").all()
     assert summary[["mean", "sd", "q05", "q95"]].notna().all().all()
     assert summary[["r_hat", "ess_bulk", "ess_tail"]].isna().all().all()
+    # e and f intervals stay on the circle; the angle's holds the estimate.
+    ef = summary[summary.parameter.isin(["e", "f"])]
+    assert ef.q05.between(-1, 1).all() and ef.q95.between(-1, 1).all()
+    angle = summary[summary.parameter == "angle"]
+    assert (angle.q05 < angle["mean"]).all() and (angle["mean"] < angle.q95).all()
+    assert (angle.q95 - angle.q05 < 2 * math.pi).all()
     # map stores draws of its Laplace approximation as the posterior (for denoising).
     with xr.open_datatree(out / "posterior.nc", engine="h5netcdf") as tree:
         assert tree["posterior"].attrs["method"] == "map"
@@ -176,7 +187,7 @@ def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
 
 
 @pytest.mark.slow
-def test_fit_nuts_writes_a_posterior(tmp_path):
+def test_fit_nuts_writes_a_posterior(tmp_path, capsys):
     from cspace_bayes.task import task_to_toml
     from tests.test_posterior import small_data
 
@@ -186,6 +197,11 @@ def test_fit_nuts_writes_a_posterior(tmp_path):
     out = tmp_path / "R"
     args = ["fit", str(tmp_path / "task.toml"), str(tmp_path / "data.csv"), "--out", str(out)]
     assert main([*args, "--chains", "2", "--draws", "200", "--warmup", "200", "--seed", "1"]) == 0
+    err = capsys.readouterr().err  # said at the start: it takes minutes
+    assert err.startswith(
+        f"fitting 2 constraints to {len(problem.demos)} samples with nuts (2 chains of 200 "
+        "warm-up and 200 draws): this usually takes several minutes"
+    )
     import arviz as az
 
     posterior = az.from_netcdf(out / "posterior.nc").posterior
@@ -204,6 +220,7 @@ def test_fit_nuts_writes_a_posterior(tmp_path):
         check=True,
     ).stdout
     means = pd.read_csv(io.StringIO(printed))
+    summary = summary[summary.parameter != "angle"].reset_index(drop=True)
     pd.testing.assert_frame_equal(
         means[["constraint", "parameter"]], summary[["constraint", "parameter"]]
     )

@@ -172,8 +172,9 @@ def test_the_printed_table_has_sds_intervals_and_statuses(tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     header = lines[1].split()
     assert header == ["constraint", "parameter", "mean", "sd", "q05", "q95", "status"]
-    rows = [line.split() for line in lines[2:12]]
-    assert [row[0] for row in rows[::5]] == ["b-10", "b-8"]
+    rows = [line.split() for line in lines[2:14]]
+    assert [row[0] for row in rows[::6]] == ["b-10", "b-8"]
+    assert [row[0] for row in rows[5:6]] == ["angle"]  # the normal's angle, radians
     first = rows[0]  # b-10's b: mean, sd and interval around it, then the status
     mean, sd, q05, q95 = map(float, first[2:6])
     assert sd > 0 and q05 < mean < q95 and first[6] == "needs_more_demonstration"

@@ -445,6 +445,23 @@ def write_simulation(sim, out: Path, *, force: bool = False, corrupted=None) -> 
     write_folder_atomically(out, "simulation", write, force=force)
 
 
+def _fit_start_line(args, problem) -> str:
+    """What the fit is about to do and roughly how long it takes (measured on 2 cores:
+    docs/calibration.md has the figures)."""
+    what = (
+        f"fitting {len(problem.constraints)} constraints to {len(problem.demos)} samples "
+        f"with {args.method}"
+    )
+    if args.method == "nuts":
+        return (
+            f"{what} ({args.chains} chains of {args.warmup} warm-up and {args.draws} draws): "
+            "this usually takes several minutes (--method map: about a minute)"
+        )
+    if args.method == "map":
+        return f"{what}: usually under a few minutes"
+    return what
+
+
 def _fit(args) -> int:
     from cspace_bayes.data import load_demonstrations
     from cspace_bayes.errors import FitWarning
@@ -462,6 +479,7 @@ def _fit(args) -> int:
     demos = load_demonstrations(args.data, task)
     problem = build_problem(task, demos)
     _print_findings(task, demos)
+    print(_fit_start_line(args, problem), file=sys.stderr, flush=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", FitWarning)
         result = fit(

@@ -189,7 +189,7 @@ def fit(
                 )
             )
         cov, sd = laplace_cov(layout, found)
-        # The Laplace approximation's 90 % interval: mean ± 1.645 sd.
+        # The Laplace approximation's 90 % interval: mean ± 1.645 sd (of b, c, d).
         half = (NormalDist().inv_cdf(0.95) * sd).reshape(-1)
         stats = pd.DataFrame(
             {
@@ -202,6 +202,11 @@ def fit(
         )
         draws_ = laplace_draws(layout, found.flat, cov, seed=seed)
         draws_[:, :, flips] = flip(draws_[:, :, flips])
+        # e and f are the cosine and sine of an angle: their intervals are the draws',
+        # which stay in [-1, 1], not mean ± 1.645 sd.
+        for k in (3, 4):
+            lo, hi = np.quantile(draws_[0, :, :, k], [0.05, 0.95], axis=0)
+            stats.iloc[k::5, 0], stats.iloc[k::5, 1] = lo, hi  # q05, q95
         result = FitResult(
             method="map",
             problem=problem,

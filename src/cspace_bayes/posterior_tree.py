@@ -8,7 +8,7 @@ import pandas as pd
 from cspace_bayes.models import PARAMETER_NAMES
 from cspace_bayes.problem import Problem
 
-__all__ = ["datatree", "posterior_stats"]
+__all__ = ["angle_draws", "angle_stats", "datatree", "posterior_stats"]
 
 
 def datatree(
@@ -83,3 +83,55 @@ def posterior_stats(posterior, constraints) -> pd.DataFrame:
             "ess_tail": table["ess_tail"].to_numpy(dtype=float),
         }
     )
+
+
+def angle_draws(posterior, constraint: str, centre: float) -> np.ndarray:
+    r"""The draws (chain, draw) of one constraint's normal angle
+    :math:`\alpha = \operatorname{atan2}(f, e)`, in radians, unwrapped around
+    ``centre``: each in :math:`(\text{centre} - \pi, \text{centre} + \pi]`."""
+    post = posterior["posterior"]
+    e = post["e"].sel(constraint=constraint).to_numpy()
+    f = post["f"].sel(constraint=constraint).to_numpy()
+    turn = np.remainder(np.arctan2(f, e) - centre + np.pi, 2 * np.pi) - np.pi
+    return centre + turn
+
+
+def angle_stats(posterior, params, constraints) -> pd.DataFrame:
+    r"""mean, sd, q05, q95, r_hat, ess_bulk, ess_tail of each constraint's normal angle
+    :math:`\alpha = \operatorname{atan2}(f, e)` (radians), one row per constraint.
+
+    ``mean`` is the angle of the estimate's normal (``params`` (m, 5)); the rest come
+    from the draws unwrapped around it (:func:`angle_draws`), so that the interval is
+    taken on the circle: it holds the estimate, and a normal near ±π does not give an
+    interval of 2π. R-hat and the ESS are ArviZ's, as for the other parameters, and
+    need two or more chains (NaN otherwise); with no ``posterior`` only the mean is
+    given.
+    """
+    import arviz as az
+
+    columns = ["mean", "sd", "q05", "q95", "r_hat", "ess_bulk", "ess_tail"]
+    centres = np.arctan2(params[:, 4], params[:, 3]).astype(float)
+    table = pd.DataFrame(np.nan, index=range(len(constraints)), columns=columns)
+    table["mean"] = centres
+    if posterior is None or not len(constraints):
+        return table
+    alpha = np.stack(
+        [angle_draws(posterior, name, c) for name, c in zip(constraints, centres, strict=True)],
+        axis=-1,
+    )  # (chain, draw, constraint)
+    flat = alpha.reshape(-1, len(constraints))
+    table["sd"] = flat.std(axis=0, ddof=1)
+    table["q05"], table["q95"] = np.quantile(flat, [0.05, 0.95], axis=0)
+    if alpha.shape[0] > 1:
+        stats = az.summary(
+            az.from_dict(
+                {"posterior": {"angle": alpha}},
+                dims={"angle": ["constraint"]},
+                coords={"constraint": list(constraints)},
+            ),
+            kind="diagnostics",
+            round_to="none",
+        )
+        for column in ("r_hat", "ess_bulk", "ess_tail"):
+            table[column] = stats[column].to_numpy(dtype=float)
+    return table

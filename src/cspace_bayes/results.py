@@ -202,7 +202,12 @@ class FitResult:
         return self.problem.constraints
 
     def summary(self) -> pd.DataFrame:
-        """One row per (constraint, parameter), the columns of ``summary.csv``."""
+        """One row per (constraint, parameter), the columns of ``summary.csv``: the
+        parameters ``b c d e f`` and then ``angle``, the normal's angle atan2(f, e) in
+        radians with its interval taken on the circle
+        (:func:`~cspace_bayes.posterior_tree.angle_stats`)."""
+        from cspace_bayes.posterior_tree import angle_stats
+
         m = len(self.constraints)
         table = pd.DataFrame(
             {
@@ -215,6 +220,15 @@ class FitResult:
         )
         for column in SUMMARY_COLUMNS[5:]:
             table[column] = np.nan if self.stats is None else self.stats[column].to_numpy()
+        angle = angle_stats(self.posterior, self.params, self.constraints)
+        angle.insert(0, "constraint", list(self.constraints))
+        angle.insert(1, "parameter", "angle")
+        angle.insert(2, "method", self.method)
+        table = pd.concat([table, angle], ignore_index=True)
+        order = {name: k for k, name in enumerate(self.constraints)}
+        table = table.sort_values(
+            "constraint", key=lambda c: c.map(order), kind="stable", ignore_index=True
+        )
         return table[list(SUMMARY_COLUMNS)]
 
     def estimates(self) -> pd.DataFrame:
