@@ -9,10 +9,15 @@ compilation cache for the run.
 """
 
 import fcntl
+import os
 import pickle
 
 import numpy as np
 import pytest
+
+# Not the user's compilation cache (the package turns it on when imported): the test
+# workers share one of their own for the run (below).
+os.environ["CSPACE_BAYES_COMPILATION_CACHE"] = "off"
 
 from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, add_xla_flag  # (the package: x64 on)
 

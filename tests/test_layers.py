@@ -26,6 +26,7 @@ CORE = {
     "sampling",
     "errors",
     "xla_flags",
+    "compilation_cache",
 }
 FORBIDDEN = {"pandas", "tomllib", "xarray", "arviz", "matplotlib", "h5netcdf", "pyarrow"}
 

@@ -5,7 +5,10 @@ and parameters ``params = (b, c, d, e, f)``; the paper's total least squares is
 the baseline, and an errors-in-variables posterior (numpyro) the main method.
 All arithmetic is float64: importing the package turns on ``jax_enable_x64``.
 Importing it before JAX starts also keeps XLA's YNNPACK fusions on the CPU to
-matrix products, where they are fast in float64 (:mod:`cspace_bayes.xla_flags`).
+matrix products, where they are fast in float64 (:mod:`cspace_bayes.xla_flags`), and
+turns on JAX's persistent compilation cache under the user's cache folder, so that
+the next process does not compile again (:mod:`cspace_bayes.compilation_cache`, which
+says how to move it or turn it off).
 
 The public API is what this module exports; ``docs/architecture.md`` maps the
 modules behind it.
@@ -35,10 +38,12 @@ FitStatus(code='ok', message='', codes=())
 
 import jax
 
+from cspace_bayes.compilation_cache import use_compilation_cache
 from cspace_bayes.xla_flags import tune_cpu
 
 tune_cpu()
 jax.config.update("jax_enable_x64", True)
+use_compilation_cache()
 
 from cspace_bayes.advice import Advice, advise  # noqa: E402
 from cspace_bayes.data import (  # noqa: E402
