@@ -182,10 +182,8 @@ def test_cli_denoise_with_a_tls_fit_asks_for_a_posterior(spindle, fitted, tmp_pa
     tls = tmp_path / "tls"
     data = folder.parent / "demos.csv"
     spindle.demonstrations.to_csv(data, index=False)
-    assert (
-        main(["fit", str(folder / "task.toml"), str(data), "--out", str(tls), "--method", "tls"])
-        == 0
-    )
+    args = ["fit", str(folder / "task.toml"), str(data), "--out", str(tls), "--method", "tls"]
+    assert main([*args, "--no-report"]) == 0  # (no report needed here)
     capsys.readouterr()
     argv = ["denoise", str(folder / "task.toml"), str(data), "--posterior", str(tls)]
     assert main([*argv, "--out", str(tmp_path / "x.csv")]) == 2

@@ -192,14 +192,14 @@ def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("chain_method", ["parallel", "vectorized"])
-def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch, chain_method):
+def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch):
     """Without data the posterior is the prior: every length N(0, 1) (L = 1 m) and every
     normal uniform on the half-circle around the mode's. Edge 8 in a block of its own: the
     Gibbs pair of NUTS kernels must give that in both blocks (the blocks are independent
     here, so this checks the wiring: sites, priors and the angle map's Jacobian in each
-    block; what couples blocks through the data is the test above), with the chains on
-    one device each (``parallel``, the conftest's two devices) or in lockstep on one."""
+    block; what couples blocks through the data is the test above), with the chains in
+    lockstep on one device (that the ``parallel`` chain method gives each chain what
+    ``vmap`` gives it is tested below)."""
     # numpyro hides its own bar (the one-block run's in lockstep) when CI is set or under
     # pytest-xdist's workers.
     monkeypatch.delenv("CI", raising=False)
@@ -210,7 +210,7 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch,
     # The sampler's whitening comes from the mode's Hessian, here the prior's.
     prior = jax.hessian(lambda x: -log_posterior(empty, x, 1.0))(jnp.asarray(found.flat))
     found = found._replace(hessian=np.asarray(prior))
-    settings = {"seed": 3, "chains": 2, "draws": 300, "warmup": 200, "chain_method": chain_method}
+    settings = {"seed": 3, "chains": 2, "draws": 300, "warmup": 200, "chain_method": "vectorized"}
     samples = run_nuts(empty, found, 1.0, loose=(2,), progress=True, **settings)
     bar = capsys.readouterr().err
     assert "sampling (warm-up, then draws)" in bar and "500/500" in bar  # every iteration
