@@ -82,7 +82,7 @@ def test_fit_tls_writes_summary_and_flags(simulated, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "b-10" in printed and "tls estimates of 10 constraints" in printed
     # The same seed and data give the same file.
-    assert main([*args[:-2], "--out", str(tmp_path / "R2"), "--method", "tls"]) == 0
+    assert main([*args[:-2], "--out", str(tmp_path / "R2"), "--method", "tls", "--no-report"]) == 0
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "R2" / "summary.csv"), summary)
 
 
