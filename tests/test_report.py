@@ -220,3 +220,24 @@ def test_the_report_has_the_state_timeline_and_the_per_state_table(tmp_path):
     assert table.count("<td>explained</td>") == 2 and "misfit" not in table
     loaded = cb.load_results(cb.save_results(result, tmp_path / "r"))
     assert STATE_FIT_NOTE in report_html(loaded)
+
+
+@pytest.mark.slow
+def test_contact_points_lie_on_the_true_edges_for_every_builtin_model(spindle):
+    """At the true parameters, each true configuration's contact point is on the edge:
+    n·p = b (φ = 0), for the spindle's four models."""
+    from cspace_bayes import build_problem
+    from cspace_bayes.data import demonstrations_from_frame
+    from cspace_bayes.report import GEOMETRY_MODELS, contact_points
+
+    frame = spindle.demonstrations.copy()
+    frame[["y", "z", "theta", "delta"]] = spindle.true_q
+    problem = build_problem(spindle.task, demonstrations_from_frame(frame, spindle.task))
+    truth = spindle.truth.set_index("constraint")
+    seen = set()
+    for m, name in enumerate(problem.constraints):
+        model, params = problem.models[m], truth.loc[name, list("bcdef")].to_numpy(dtype=float)
+        seen.add(spindle.task.constraints[name].model.name)
+        points = contact_points(model, problem.q[problem.data_set(m)], params)
+        np.testing.assert_allclose(points @ params[3:5], params[0], atol=1e-9)
+    assert seen == set(GEOMETRY_MODELS)

@@ -128,10 +128,32 @@ def test_the_report_has_table_one_figures_and_flags_for_each_constraint(map_fit)
     assert "needs_more_demonstration" in page and "vary theta" in page
 
 
+def test_the_geometry_figure_draws_each_feature_in_its_frame(map_fit):
+    from cspace_bayes.report import geometry_figure
+
+    fig, left_out = geometry_figure(map_fit)
+    assert left_out == []
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles == ["environment (world frame)", "body (its frame)"]
+    world, body = fig.axes
+    # Edges 10 and 8 in the world (estimate and 40 draws each); vertex b on the body.
+    labels = {t.get_text() for t in world.texts}
+    assert labels == {"edge 10", "edge 8"} and {t.get_text() for t in body.texts} == {"b"}
+    estimates = map_fit.estimates()
+    lines = [line for line in world.lines if line.get_gid() == "estimate"]
+    assert len(lines) == 2
+    for line, name in zip(lines, ("b-10", "b-8"), strict=True):  # the data sets' order
+        p = np.column_stack(line.get_data()) / 1e3  # each estimate's edge: n·p = b
+        n = estimates.loc[name, ["e", "f"]].to_numpy(dtype=float)
+        np.testing.assert_allclose(p @ n, estimates.loc[name, "b"], atol=1e-12)
+    page = report_html(map_fit)
+    assert "<h2>The fitted geometry</h2>" in page and "draws from the posterior" in page
+
+
 def test_a_one_chain_posterior_that_did_not_converge_says_why_it_has_no_rank_plot(map_fit):
     # map's posterior is one chain of Laplace draws; rank and trace plots need two or more
     # (arviz-plots raises on one), so the report leaves them out with a sentence.
     flags = map_fit.flags.assign(status="not_converged")
     page = report_html(dataclasses.replace(map_fit, flags=flags))
     assert page.count("Rank and trace plots compare chains") == 2
-    assert page.count("<img") == 3  # the state timeline and the two residual figures
+    assert page.count("<img") == 4  # the state timeline, the geometry, two residual figures

@@ -221,14 +221,20 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None, 
     return fig
 
 
+def _state_colours(problem: Problem) -> dict[str, str]:
+    """One colour per state label, free space first (the timeline's and the geometry's)."""
+    labels = sorted(set(problem.demos.state), key=lambda s: (len(problem.task.states[s]), s))
+    return {s: f"C{k % 10}" for k, s in enumerate(labels)}
+
+
 def timeline_figure(problem: Problem):
     """The contact state of every sample over time, one row per demonstration."""
     from matplotlib.figure import Figure
 
     demos = problem.demos
     names = list(dict.fromkeys(demos.demo))
-    labels = sorted(set(demos.state), key=lambda s: (len(problem.task.states[s]), s))
-    colours = {s: f"C{k % 10}" for k, s in enumerate(labels)}
+    colours = _state_colours(problem)
+    labels = list(colours)
     fig = Figure(figsize=(9.0, 0.45 * len(names) + 1.4))
     ax = fig.add_subplot()
     for row, name in enumerate(names):
@@ -246,6 +252,170 @@ def timeline_figure(problem: Problem):
     ]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=7)
     return fig
+
+
+#: The models whose contact point :func:`contact_points` knows (a user's model is left
+#: out of the geometry figure, with a sentence).
+GEOMETRY_MODELS = ("body_vertex_edge", "body_edge_vertex", "head_vertex_edge", "head_edge_vertex")
+PART_TITLES = {
+    "environment": "environment (world frame)",
+    "body": "body (its frame)",
+    "head": "head (its frame)",
+}
+
+
+def contact_points(model, q, params) -> np.ndarray:
+    r"""Each configuration's contact point (n, 2) in the frame of the constraint's edge,
+    for the built-in models: where the vertex is when the sample is in contact, so that
+    :math:`n \cdot p - b = \phi` (zero on the surface).
+
+    A vertex on the body or head meets an edge in the world at
+    :math:`A + R(\theta)(c', d)` (:math:`c' = c - \delta` on the head); a vertex in the
+    world meets an edge on the body at :math:`R(\theta)^\top((c, d) - A)`, on the head
+    that plus :math:`(\delta, 0)`.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    y, z, theta, delta = q.T
+    c, d = float(params[1]), float(params[2])
+    cos, sin = np.cos(theta), np.sin(theta)
+    if model.edge_part == "environment":
+        cx = c - delta if model.vertex_part == "head" else np.full_like(y, c)
+        return np.column_stack([y + cos * cx - sin * d, z + sin * cx + cos * d])
+    dy, dz = c - y, d - z
+    points = np.column_stack([cos * dy + sin * dz, -sin * dy + cos * dz])
+    if model.edge_part == "head":
+        points[:, 0] += delta
+    return points
+
+
+def geometry_figure(result: FitResult, n_draws: int = 40):
+    """The fitted features, each in its part's frame: the environment's edges and
+    vertices with the demonstrated paths of the reference point (y, z) coloured by
+    state, and the body's and head's in their own frames. Each edge is drawn over the
+    stretch its contacts used; the posterior's draws (where there are any) give thin
+    lines and dots around the estimate. In mm. Returns the figure and the constraints
+    left out (user models)."""
+    from matplotlib.figure import Figure
+
+    problem = result.problem
+    task = problem.task
+    names = list(problem.constraints)
+    post = None if result.posterior is None else result.posterior["posterior"]
+    rng = np.random.default_rng(0)
+    shown = [m for m, n in enumerate(names) if task.constraints[n].model.name in GEOMETRY_MODELS]
+    left_out = [names[m] for m in range(len(names)) if m not in shown]
+    parts = ["environment"] + [
+        p
+        for p in ("body", "head")
+        if any(p in (problem.models[m].vertex_part, problem.models[m].edge_part) for m in shown)
+    ]
+    fig = Figure(figsize=(4.2 * len(parts), 4.4))
+    axes = dict(zip(parts, np.atleast_1d(fig.subplots(1, len(parts))), strict=True))
+    world = axes["environment"]
+    colours = _state_colours(problem)
+    q = problem.q
+    # What sets each panel's limits: the estimates and the paths, not the draws (those
+    # of a poorly determined feature can be metres off; they are cut at the frame).
+    extent = {part: [] for part in parts}
+    extent["environment"].append(q[:, :2])
+    for label, colour in colours.items():
+        rows = problem.demos.state == label
+        world.plot(1e3 * q[rows, 0], 1e3 * q[rows, 1], ".", ms=1.5, color=colour, alpha=0.5)
+    drawn = set()
+    for m in shown:
+        model, spec = problem.models[m], task.constraints[names[m]]
+        params = result.params[m]
+        draws = None
+        if post is not None:
+            every = np.stack(
+                [post[p].sel(constraint=names[m]).to_numpy().ravel() for p in "bcdef"], 1
+            )
+            draws = every[rng.choice(len(every), min(n_draws, len(every)), replace=False)]
+        vertex_key = (model.vertex_part, spec.vertex.name, "vertex")
+        if result.sharing == "independent" or vertex_key not in drawn:
+            drawn.add(vertex_key)
+            ax = axes[model.vertex_part]
+            if draws is not None:
+                ax.plot(1e3 * draws[:, 1], 1e3 * draws[:, 2], ".", ms=2, color="0.4", alpha=0.3)
+            ax.plot(1e3 * params[1], 1e3 * params[2], "o", ms=5, color="k")
+            extent[model.vertex_part].append(params[None, 1:3])
+            ax.annotate(
+                spec.vertex.name,
+                1e3 * params[1:3],
+                fontsize=7,
+                xytext=(3, 3),
+                textcoords="offset points",
+            )
+        edge_key = (model.edge_part, spec.edge.name, "edge")
+        if result.sharing == "independent" or edge_key not in drawn:
+            drawn.add(edge_key)
+            ax = axes[model.edge_part]
+            rows = [
+                k
+                for k in range(len(names))
+                if task.constraints[names[k]].edge.name == spec.edge.name
+                and problem.models[k].edge_part == model.edge_part
+                and k in shown
+            ]
+            points = np.concatenate(
+                [
+                    contact_points(problem.models[k], q[problem.data_set(k)], result.params[k])
+                    for k in rows
+                ]
+            )
+            n = params[3:5]
+            along = points @ np.array([-n[1], n[0]])
+            span = max(float(np.ptp(along)), 1e-3)
+            s = np.array([along.min() - 0.15 * span, along.max() + 0.15 * span])
+            for line, style in [
+                *(
+                    (d, {"color": "C1", "lw": 0.5, "alpha": 0.3})
+                    for d in (draws if draws is not None else [])
+                ),
+                (params, {"color": "k", "lw": 1.5, "gid": "estimate"}),
+            ]:
+                b, e, f = line[0], line[3], line[4]
+                ends = b * np.array([e, f])[None, :] + s[:, None] * np.array([-f, e])[None, :]
+                ax.plot(1e3 * ends[:, 0], 1e3 * ends[:, 1], **style)
+            extent[model.edge_part].append(params[0] * n + s[:, None] * np.array([-n[1], n[0]]))
+            end = 1e3 * (params[0] * n + s[1] * np.array([-n[1], n[0]]))
+            ax.annotate(
+                f"edge {spec.edge.name}",
+                end,
+                fontsize=7,
+                xytext=(3, -8),
+                textcoords="offset points",
+            )
+    for part, ax in axes.items():
+        points = 1e3 * np.concatenate(extent[part]) if extent[part] else np.zeros((1, 2))
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        pad = 0.15 * max(float(np.max(hi - lo)), 20.0)
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        ax.set_title(PART_TITLES[part], fontsize=9)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("y (mm)" if part == "environment" else "x (mm)")
+        ax.set_ylabel("z (mm)" if part == "environment" else "y (mm)")
+    return fig, left_out
+
+
+def _geometry_section(result: FitResult) -> str:
+    fig, left_out = geometry_figure(result)
+    note = (
+        "<p class='note'>The estimated features, each in its part's frame (mm): edges in "
+        "black over the stretch their contacts used, vertices as black dots; thin orange "
+        "lines and grey dots are draws from the posterior, so their spread is the "
+        "uncertainty. The environment's panel also has the demonstrated paths of the "
+        "reference point (y, z), coloured by state as in the timeline above."
+    )
+    if result.posterior is None:
+        note += " This fit has no posterior (method tls), so no draws are shown."
+    if left_out:
+        note += (
+            f" Left out: {html.escape(', '.join(left_out))}, whose models are not built in, "
+            "so where their contact lies is not known here."
+        )
+    return f"{note}</p>{_png(fig)}"
 
 
 def _patch(colour, label):
@@ -481,6 +651,8 @@ significant digits), 90 % interval.
 {_flags_section(result.flags)}
 <h2>Contact states over time</h2>
 {_png(timeline_figure(problem))}
+<h2>The fitted geometry</h2>
+{_geometry_section(result)}
 <h2>How well each state's data are explained</h2>
 {_state_fit_section(result)}
 <h2>Each constraint's data on its surface</h2>
