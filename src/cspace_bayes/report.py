@@ -59,8 +59,18 @@ ONE_CHAIN_NOTE = (
     "<p class='note'>Rank and trace plots compare chains; this posterior has one chain "
     "(map's Laplace draws), so they are left out. Fit with --method nuts for them.</p>"
 )
-#: Display unit per configuration variable: name and factor from the internal unit.
-DISPLAY = {"y": ("mm", 1e3), "z": ("mm", 1e3), "theta": ("°", 180 / math.pi), "delta": ("mm", 1e3)}
+#: Display unit per length variable: name and factor from the internal unit (metres).
+DISPLAY = {"y": ("mm", 1e3), "z": ("mm", 1e3), "delta": ("mm", 1e3)}
+
+
+def _display(task, name: str) -> tuple[str, float]:
+    """The page's unit of a configuration variable and its factor from the internal one:
+    mm for lengths, the task file's angle unit for θ (as in the flags and advice)."""
+    if name == "theta":
+        return ("°" if task.angle_unit == "deg" else "rad"), 1.0 / task.angle_factor
+    return DISPLAY[name]
+
+
 #: The sweep of a residual figure reaches this share of the demonstrated span (or of
 #: the advice's smallest span, :data:`cspace_bayes.advice.MIN_SPAN`, whichever is
 #: larger) beyond each end of the data.
@@ -168,7 +178,7 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None, 
     axes = fig.subplots(1, len(used), sharey=True)
     for ax, j in zip(np.atleast_1d(axes), used, strict=True):
         name = VARIABLES[j]
-        unit, factor = DISPLAY[name]
+        unit, factor = _display(problem.task, name)
         lo, hi = q[:, j].min(), q[:, j].max()
         span = max(hi - lo, MIN_SPAN[name])
         ax.axvspan(lo * factor, hi * factor, color="#d8e6f3", zorder=0, label="data range")
@@ -639,8 +649,12 @@ def report_html(result: FitResult, truth: pd.DataFrame | None = None) -> str:
 <h1>C-space estimates: {html.escape(task.name)}</h1>
 <p class="meta">method {html.escape(method)}{"; " + html.escape(run) if run else ""};
 {len(problem.q)} samples in {len(set(problem.demos.demo))} demonstrations;
-tolerances {task.tolerance_length * 1e3:g} mm and {math.degrees(task.tolerance_angle):g}°;
+tolerances {task.tolerance_length * 1e3:g} mm and
+{task.tolerance_angle / task.angle_factor:g} {_display(task, "theta")[0]};
 written {when}.</p>
+<p class="note">Units on this page: lengths in mm and angles in the task file's unit
+({html.escape(task.angle_unit)}) in the flags, the advice and the figures; the table of
+estimates in metres, as the paper's Table 1 (e and f have no unit).</p>
 <p class="overview"><b>{len(names)} constraints:</b> {html.escape(overview)}.</p>
 <h2>Estimates (in the form of the paper's Table 1)</h2>
 <p class="note">Lengths in metres. Each cell: estimate, ± standard deviation (two
