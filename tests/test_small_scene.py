@@ -157,3 +157,24 @@ def test_a_one_chain_posterior_that_did_not_converge_says_why_it_has_no_rank_plo
     page = report_html(dataclasses.replace(map_fit, flags=flags))
     assert page.count("Rank and trace plots compare chains") == 2
     assert page.count("<img") == 4  # the state timeline, the geometry, two residual figures
+
+
+STATUSES = ("ok", "needs_more_demonstration", "not_converged", "check_samples", "unchecked")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["tls", "map", "nuts"])
+def test_every_method_and_status_gives_a_report_and_no_traceback(method, map_fit):
+    """Whatever a constraint's status, the report is made for every method's posterior
+    (none for tls, one chain of Laplace draws for map, two chains for nuts): a figure that
+    needs two or more chains is left out of a one-chain posterior with a sentence."""
+    if method == "map":
+        result = map_fit
+    else:
+        options = {"chains": 2, "draws": 60, "warmup": 60} if method == "nuts" else {}
+        result = cb.fit(example_problem(seed=7), method, **options)
+    for status in STATUSES:
+        page = report_html(dataclasses.replace(result, flags=result.flags.assign(status=status)))
+        assert page.rstrip().endswith("</html>") and page.count(status) >= 2
+        one_chain = method == "map" and status == "not_converged"
+        assert ("Rank and trace plots compare chains" in page) == one_chain
