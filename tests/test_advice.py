@@ -49,6 +49,23 @@ def test_flags_follow_the_accuracy_limit_and_flagged_ones_get_advice(
         assert flags.loc[name, "status"] == "ok", flags.loc[name, "reasons"]
     assert flags.loc["e-1", "advice"].startswith("vary theta from ")
     assert "same vertex c" in flags.loc["c-13", "advice"]
+    # Where a motion is advised, it is in a state that holds the constraint alone, or in
+    # a new one with the co-contacts of its smallest state broken (c-15: only ever held
+    # with d-16, in state 47, or with d-16 and b-10).
+    kinds = set()
+    for m, name in enumerate(problem.constraints):
+        advice = flags.loc[name, "advice"]
+        if not advice.startswith("vary "):
+            continue
+        alone = [s.label for s in problem.states if s.constraints == (m,)]
+        if alone:
+            assert f"with only {name} in contact (state {alone[0]})" in advice
+            kinds.add("alone")
+        else:
+            assert f"with only {name} in contact, a new contact state: {name} with " in advice
+            kinds.add("new state")
+    assert kinds == {"alone", "new state"}
+    assert "c-15 with d-16 broken" in flags.loc["c-15", "advice"]
 
 
 @pytest.mark.slow

@@ -19,7 +19,11 @@ segment swept at constant speed for ``T`` seconds at the data's rate has
 ``T × rate`` samples spread like the candidate's, so its information is that of
 the candidate path scaled by the sample count. The advice is the candidate of
 the narrowest range, then the shortest duration, whose predicted sds of b, c, d and of the
-normal direction are all under the tolerances. When none is, the advice says so
+normal direction are all under the tolerances. The prediction is for ρ alone, so where
+no demonstrated state holds ρ alone, the advice is a new contact state: ρ with the
+other contacts of its smallest state broken (held together, as in a trammel, contacts
+can form a mechanism that leaves ρ undetermined whatever the motion within the state;
+whether a motion within it would do is not checked). When none is, the advice says so
 and names the constraints that share a feature with ρ, whose demonstration
 would pin what motion on ρ alone cannot.
 """
@@ -130,14 +134,22 @@ def _fmt(task, j, value):
 
 
 def _where(problem, m):
-    """Where to demonstrate: the state where constraint m alone holds, else its largest state."""
+    """Where to demonstrate: the state where constraint m alone holds; where no state
+    does, a new one: m with the other contacts of its smallest state broken (the
+    prediction is for m alone, and held together with them, as in a trammel, the
+    contacts can leave m undetermined whatever the motion)."""
     name = problem.constraints[m]
     alone = [s for s in problem.states if s.constraints == (m,)]
     if alone:
         return f"with only {name} in contact (state {alone[0].label})"
     states = [s for s in problem.states if m in s.constraints]
-    label = max(states, key=lambda g: len(g.samples)).label
-    return f"in contact on {name} (as in state {label}; the prediction counts {name} alone)"
+    fewest = min(states, key=lambda s: (len(s.constraints), -len(s.samples)))
+    others = ", ".join(problem.constraints[k] for k in fewest.constraints if k != m)
+    return (
+        f"with only {name} in contact, a new contact state: {name} with {others} broken (no "
+        f"state so far holds {name} alone, and held with {others}, as in state "
+        f"{fewest.label}, the contacts together can leave it undetermined whatever the motion)"
+    )
 
 
 def _sharing(problem, m):
