@@ -79,6 +79,19 @@ def test_unused_unfitted_and_unapproached_constraints(sim):
     assert sorted(f.split()[1] for f in found if "never approached" in f) == ["b-10", "b-8"]
 
 
+def test_a_constraint_only_held_with_another_is_named(sim):
+    """The trammel case: b-8's samples all labelled with b-10 too (state 28)."""
+    frame = sim.demonstrations.assign(state=sim.demonstrations.state.replace({"9": "28"}))
+    found = [f for f in findings(sim.task, frame) if "only ever held together" in f]
+    assert found == [
+        "constraint b-8 is only ever held together with other contacts (state 28 with b-10): "
+        "where they form a mechanism (as a block's two corners on a floor and a wall do), no "
+        "motion within those states determines it; demonstrate b-8 alone too, in a state of "
+        "its own"
+    ]
+    assert not any("only ever held" in f for f in findings(sim.task, sim.demonstrations))
+
+
 def test_a_constraint_without_samples_is_named(sim):
     frame = sim.demonstrations[sim.demonstrations.state != "9"]
     found = findings(sim.task, frame)

@@ -63,9 +63,11 @@ def validate(task: Task, demos: Demonstrations) -> list[str]:
     Checked: angles that look like degrees read as radians (or the reverse), positions
     that look like millimetres, a noise sd larger than the data's whole spread or far
     from the noise seen in the data (:func:`noise_from_data`, a factor
-    :data:`NOISE_RATIO`), constraints that no state uses or that have no samples, and
-    constraints never approached from outside their contact (no samples before it, so
-    the normal's sign cannot follow the approach rule).
+    :data:`NOISE_RATIO`), constraints that no state uses or that have no samples,
+    constraints only ever held together with other contacts (which may form a mechanism
+    that no motion within the states resolves), and constraints never approached from
+    outside their contact (no samples before it, so the normal's sign cannot follow the
+    approach rule).
 
     Examples
     --------
@@ -149,6 +151,17 @@ def validate(task: Task, demos: Demonstrations) -> list[str]:
                     f"{' or '.join(map(repr, labels))}): it will not be fitted"
                 )
             continue
+        held = [s for s in labels if s in present]
+        if all(len(task.states[s]) > 1 for s in held):
+            withs = "; ".join(
+                f"state {s} with {', '.join(n for n in task.states[s] if n != name)}" for s in held
+            )
+            findings.append(
+                f"constraint {name} is only ever held together with other contacts ({withs}): "
+                "where they form a mechanism (as a block's two corners on a floor and a wall "
+                f"do), no motion within those states determines it; demonstrate {name} "
+                "alone too, in a state of its own"
+            )
         onsets = active[1:] & ~active[:-1] & same_demo
         if not onsets.any():
             findings.append(
