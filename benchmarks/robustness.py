@@ -125,7 +125,8 @@ def _rows(seed: int, method: str, spindle: bool = False) -> pd.DataFrame:
         fits[name] = _timed_fit(_problem(task, frame), method)
     scene = {"scene": "spindle" if spindle else seed, "method": method}
     scene |= _detection(sim, hit, fits["corrupted"][0].samples)
-    scales = fits["understated"][0].noise.set_index("coordinate").scale
+    noise = fits["understated"][0].noise.set_index("coordinate")
+    scales = noise.scale.where(noise.inferred)  # NaN: not inferred (delta without a head)
     scene |= {f"scale_{c}": float(v) for c, v in scales.items()}
     out = []
     for name, (result, seconds) in fits.items():
@@ -189,7 +190,10 @@ def _summary(table: pd.DataFrame) -> None:
         f"of {scenes.clean_samples.sum()}"
     )
     for c in ("y", "z", "theta", "delta"):
+        # Not inferred: NaN, or in files written before that column, exactly 1 (the
+        # prior's centre, which an inferred scale never hits).
         v = scenes[f"scale_{c}"]
+        v = v[v.notna() & (v != 1.0)]
         print(
             f"noise scale {c} (truth {NOISE_SCALE}): median {v.median():.3f}, "
             f"range {v.min():.3f}-{v.max():.3f}, within 10 %: "
