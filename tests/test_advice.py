@@ -1,5 +1,7 @@
 """Advice: flagged constraints get a motion to demonstrate, and following it works."""
 
+import warnings
+
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
@@ -115,3 +117,116 @@ def test_following_the_advice_determines_the_constraint(spindle, spindle_map):
     assert np.all(after < task.tolerance_length) and np.all(after < before / 2)
     # The first-order prediction holds: the refit's sds are those the advice promised.
     np.testing.assert_allclose(after, advice.predicted_sd, rtol=0.2)
+
+
+#: A trammel: a block whose rear corner r slides on the floor (z = 0) and whose front
+#: corner f then touches a wall (y = 0.5, approached from y < 0.5) while r stays down.
+TRAMMEL_TASK = """name = "trammel"
+angle_unit = "rad"
+
+[noise]
+y = 0.00076
+z = 0.00076
+theta = 0.002617993877991494
+
+[tolerance]
+length = 0.002
+angle = 0.017453292519943295
+
+[constraints]
+"r-floor" = { model = "body_vertex_edge", vertex = "r", edge = "floor" }
+"f-wall" = { model = "body_vertex_edge", vertex = "f", edge = "wall" }
+
+[states]
+"free" = []
+"floor" = ["r-floor"]
+"wall" = ["r-floor", "f-wall"]
+"wall-only" = ["f-wall"]
+"""
+_R, _F, _WALL = np.array([-0.1, 0.0]), np.array([0.2, 0.05]), 0.5
+
+
+def _corner(vertex, theta):
+    """A body vertex's offset from the reference point in the world frame."""
+    c, s = np.cos(theta), np.sin(theta)
+    return c * vertex[0] - s * vertex[1], s * vertex[0] + c * vertex[1]
+
+
+def _on_floor(y, theta):
+    return np.column_stack([y, -_corner(_R, theta)[1], theta, 0 * y])
+
+
+def _trammel_frame(rng, demos=3, n=200):
+    frames = []
+    for k in range(demos):
+        floor = _on_floor(np.linspace(0.0, 0.15, n), np.radians(np.linspace(-10, 20, n)))
+        theta = np.radians(np.linspace(20, 5, n))
+        both = np.column_stack(
+            [_WALL - _corner(_F, theta)[0], -_corner(_R, theta)[1], theta, 0 * theta]
+        )
+        slide = _on_floor(
+            np.linspace(both[0, 0] - 0.004, both[0, 0] - 1e-4, 12), theta[:12] * 0 + theta[0]
+        )
+        above = floor[:12] + np.array([0, 0.004, 0, 0])  # free space above the floor
+        q = np.r_[above, floor, slide, both]
+        frames.append(_frame(rng, f"D{k}", q, ["free"] * 12 + ["floor"] * (n + 12) + ["wall"] * n))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _frame(rng, demo, q, states):
+    noisy = q + rng.normal(size=q.shape) * np.array([0.00076, 0.00076, np.radians(0.15), 0])
+    return pd.DataFrame(
+        {
+            "demo": demo,
+            "t": np.arange(len(q)) / 120.0,
+            "state": states,
+            **{c: noisy[:, k] for k, c in enumerate(["y", "z", "theta"])},
+        }
+    )
+
+
+@pytest.mark.slow
+def test_a_trammel_gets_a_new_state_and_following_it_determines_the_wall(tmp_path):
+    """f-wall is only ever held with r-floor: a one-parameter family of wall and corner
+    positions fits the state's motion, so the advice is a new state (f on the wall, r
+    lifted), and demonstrating it as advised determines f-wall."""
+    import cspace_bayes as cb
+
+    (tmp_path / "task.toml").write_text(TRAMMEL_TASK, encoding="utf-8")
+    task = cb.load_task(tmp_path / "task.toml")
+    rng = np.random.default_rng(1)
+    frame = _trammel_frame(rng)
+    demos = demonstrations_from_frame(frame, task)
+    found = [f for f in cb.validate(task, demos) if "only ever held together" in f]
+    assert len(found) == 1 and found[0].startswith("constraint f-wall is only ever held")
+    result = fit(build_problem(task, demos), "map")  # sds under the prior's: no warning
+    flags = result.flags.set_index("constraint")
+    assert flags.loc["f-wall", "status"] == "needs_more_demonstration"
+    advice = advise(result, ["f-wall"])["f-wall"]
+    assert "a new contact state: f-wall with r-floor broken" in advice.text
+    assert advice.variable is not None  # a motion of f-wall alone reaches the tolerance
+    before = result.sd[result.constraints.index("f-wall"), :3]
+    assert before.max() > 0.05  # tens of mm: the mechanism leaves the wall free
+    # The advised segment: f on the wall, r lifted off the floor, sweeping as advised.
+    n = round(advice.seconds * 120)
+    sweep = np.linspace(advice.lo, advice.hi, n)
+    assert advice.variable == "theta"
+    f_only = np.column_stack(
+        [_WALL - _corner(_F, sweep)[0], 0.05 - _corner(_F, sweep)[1], sweep, 0 * sweep]
+    )
+    lifted = np.r_[f_only[:12] - np.array([0.004, 0, 0, 0]), f_only]  # from y < 0.5
+    extra = _frame(rng, "advised", lifted, ["free"] * 12 + ["wall-only"] * n)
+    more = demonstrations_from_frame(pd.concat([frame, extra], ignore_index=True), task)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", cb.FitWarning)
+        refit = fit(build_problem(task, more), "map")
+    m = refit.constraints.index("f-wall")
+    after = refit.sd[m, :3]
+    assert after.max() < before.max() / 10  # measured: 163 mm, then 5.5 mm
+    # And the wall and the corner are where they are: (b, c, d) = (-0.5, 0.2, 0.05) m with
+    # the normal (-1, 0) towards the approach side. (The advice's predicted sds, 2, 0.33
+    # and 2 mm, were computed at the first fit's parameters, which the mechanism left
+    # far off, c by 0.3 m: a first-order guess there.)
+    error = refit.params[m, :3] - np.array([-0.5, *_F])
+    assert np.all(np.abs(error) < 4 * after), (error, after)
+    np.testing.assert_allclose(refit.params[m, 3:], [-1.0, 0.0], atol=0.02)
