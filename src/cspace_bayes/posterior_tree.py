@@ -11,6 +11,13 @@ from cspace_bayes.problem import Problem
 __all__ = ["angle_draws", "angle_stats", "datatree", "posterior_stats"]
 
 
+#: The priors, as the posterior's ``prior`` attribute states them (docs/model.md).
+PRIOR = (
+    "c, d ~ N(0, ({L:g} m)^2) per vertex and b ~ N(0, ({L:g} m)^2) per edge, centred on "
+    "each part's frame origin; the normal's angle atan2(f, e) uniform on the circle"
+)
+
+
 def datatree(
     problem: Problem, draws, stats, *, method: str, sharing: str, seed: int, loose=((), ())
 ):
@@ -22,7 +29,8 @@ def datatree(
     ``loose_features`` and ``loose_constraints`` name, comma-separated, the features
     sampled in a block of their own and the constraints that use them (empty when
     none; :mod:`cspace_bayes.sampling`), whose sampler statistics are the
-    ``loose_*`` variables of ``sample_stats``.
+    ``loose_*`` variables of ``sample_stats``. The attributes ``prior`` and
+    ``length_scale`` state the priors (:data:`PRIOR`).
     """
     import arviz as az
 
@@ -54,6 +62,8 @@ def datatree(
                 "sharing": sharing,
                 "seed": seed,
                 "task": problem.task.name,
+                "prior": PRIOR.format(L=problem.task.length_scale),
+                "length_scale": float(problem.task.length_scale),
                 **(
                     {
                         "loose_features": ", ".join(loose[0]),
