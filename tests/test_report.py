@@ -55,7 +55,7 @@ def test_report_has_table_one_with_truth_flags_advice_and_figures(spindle_report
     assert f"<b>{b10['mean']:.4f}</b><br>± {b10['sd']:.2g}" in table
     # A truth outside the 90 % interval is marked; inside is not.
     truth = spindle.truth.set_index("constraint")
-    summary = result.summary()
+    summary = result.summary().query("parameter != 'angle'")  # the table's five
     outside = ~summary.apply(
         lambda r: r.q05 <= truth.loc[r.constraint, r.parameter] <= r.q95, axis=1
     )
