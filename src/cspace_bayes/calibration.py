@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from cspace_bayes.errors import InputError
+from cspace_bayes.posterior_tree import angle_draws
 
 __all__ = [
     "CALIBRATION_COLUMNS",
@@ -117,7 +118,7 @@ def calibration_rows(result, truth: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for name in result.constraints:
         true = truth.loc[name]
-        draws = {p: post[p].sel(constraint=name).to_numpy() for p in "bcdef"}
+        draws = {p: post[p].sel(constraint=name).to_numpy() for p in "bcd"}
         base = {"constraint": name, "status": status[name], "kcr_class": classes[name]}
         for p in "bcd":
             cell = summary.loc[(name, p)]
@@ -132,8 +133,7 @@ def calibration_rows(result, truth: pd.DataFrame) -> pd.DataFrame:
                 }
             )
         alpha = math.atan2(true["f"], true["e"])
-        angle = alpha + np.remainder(np.arctan2(draws["f"], draws["e"]) - alpha + np.pi, 2 * np.pi)
-        angle -= np.pi
+        angle = angle_draws(result.posterior, name, alpha)  # unwrapped around the truth
         chains = angle.shape[0] > 1
         rows.append(
             {
