@@ -383,11 +383,15 @@ def _batch_whitened(batch: Batch, betas, noise_var, hold=False):
 
 
 def _betas_t(layout: Layout, params):
-    """Every constraint's linear-form coefficients β, (5, m)."""
-    return jnp.stack(
-        [m.linear_form.beta_from_params(p) for m, p in zip(layout.models, params, strict=True)],
-        axis=1,
-    )
+    """Every constraint's linear-form coefficients β, (5, m): one vectorised call per
+    distinct ``beta_from_params`` (two for the four built-in models), not one per
+    constraint, which keeps the compiled functions small."""
+    rows: dict = {}
+    for i, model in enumerate(layout.models):
+        rows.setdefault(model.linear_form.beta_from_params, []).append(i)
+    order = np.concatenate([np.asarray(i) for i in rows.values()])
+    betas = jnp.concatenate([jax.vmap(f)(params[np.asarray(i)]) for f, i in rows.items()])
+    return betas[np.argsort(order)].T
 
 
 def _group_residual(layout: Layout, group: Group, params):
@@ -498,12 +502,11 @@ def _batch_terms(batch: Batch, betas, noise_var):
 
 
 def _run_sums(batch: Batch, x):
-    """``x`` (..., n) summed over each run of a batch: one (...) array per run."""
-    out, start = [], 0
-    for _, count in batch.runs:
-        out.append(jnp.sum(x[..., start : start + count], axis=-1))
-        start += count
-    return out
+    """``x`` (..., n) summed over each run of a batch, (runs, ...)."""
+    ids = np.repeat(np.arange(len(batch.runs)), [count for _, count in batch.runs])
+    return jax.ops.segment_sum(
+        jnp.moveaxis(x, -1, 0), ids, num_segments=len(batch.runs), indices_are_sorted=True
+    )
 
 
 @jax.jit
@@ -532,8 +535,8 @@ def likelihood_derivatives(layout: Layout, flat):
         return _betas_t(layout, constraint_params(layout, x))  # (5, m)
 
     betas_t = betas_of(flat)
-    grad_b = jnp.zeros((5, m))
-    hess_b = jnp.zeros((5, m, 5, m))
+    grad_b = jnp.zeros((m, 5))
+    hess_b = jnp.zeros((5 * m, 5 * m))  # row (constraint, coefficient), column likewise
     for batch in layout.batches:
         k = batch.xi.shape[0]
         betas = jnp.stack(_sample_betas(batch, betas_t))  # (k, 5, n)
@@ -545,15 +548,17 @@ def likelihood_derivatives(layout: Layout, flat):
 
         grad = gradient(batch, betas, noise_var)  # (k, 5, n)
         columns = jax.vmap(column)(jnp.eye(5 * k).reshape(5 * k, k, 5))  # (5k, k, 5, n)
-        for (key, _), g_run, h_run in zip(
-            batch.runs, _run_sums(batch, grad), _run_sums(batch, columns), strict=True
-        ):
-            h_run = h_run.reshape(k, 5, k, 5)  # [slot, coefficient] of the column, of the row
-            for j, c in enumerate(key):
-                grad_b = grad_b.at[:, c].add(g_run[j])
-                for i, d in enumerate(key):
-                    hess_b = hess_b.at[:, d, :, c].add(h_run[j, :, i, :].T)
+        keys = np.asarray([key for key, _ in batch.runs])  # (runs, k) constraint indices
+        runs = len(keys)
+        grad_b = grad_b.at[keys.ravel()].add(_run_sums(batch, grad).reshape(runs * k, 5))
+        # [run, slot, coefficient] of the column, then of the row; placed (row, column)
+        h_run = _run_sums(batch, columns).reshape(runs, k, 5, k, 5).transpose(0, 3, 4, 1, 2)
+        place = 5 * keys[:, :, None] + np.arange(5)  # (runs, k, 5) rows of hess_b
+        hess_b = hess_b.at[place[:, :, :, None, None], place[:, None, None, :, :]].add(h_run)
+    # in the order of jacfwd(betas_of): coefficient, then constraint
+    grad_b = grad_b.T
+    hess_b = hess_b.reshape(m, 5, m, 5).transpose(1, 0, 3, 2).reshape(5 * m, 5 * m)
     jac = jax.jacfwd(betas_of)(flat).reshape(5 * m, -1)  # (5m, size)
     curvature = jax.hessian(lambda x: jnp.sum(jax.lax.stop_gradient(grad_b) * betas_of(x)))(flat)
-    hessian = jac.T @ hess_b.reshape(5 * m, 5 * m) @ jac + curvature
+    hessian = jac.T @ hess_b @ jac + curvature
     return jac.T @ grad_b.reshape(-1), hessian
