@@ -219,6 +219,9 @@ def test_the_noise_scales_and_samples_survive_the_folder(glitched_fit):
     assert 0.8 < noise.scale[0] < 1.2 and 0.8 < noise.scale[1] < 1.2  # the stated noise
     pd.testing.assert_frame_equal(loaded.noise, noise)
     pd.testing.assert_frame_equal(loaded.samples, result.samples, check_dtype=False)
+    # posterior.nc carries the same table, over the dimension coordinate
+    scales = loaded.posterior["noise_scales"].to_dataset().to_dataframe().reset_index()
+    pd.testing.assert_frame_equal(scales[list(NOISE_COLUMNS)], noise, check_dtype=False)
 
 
 @pytest.mark.slow

@@ -207,6 +207,10 @@ def fit(
         for k in (3, 4):
             lo, hi = np.quantile(draws_[0, :, :, k], [0.05, 0.95], axis=0)
             stats.iloc[k::5, 0], stats.iloc[k::5, 1] = lo, hi  # q05, q95
+        noise = noise_table(problem, layout, found.flat, cov)
+        tree = datatree(
+            problem, draws_, None, method="map", sharing=sharing, seed=seed, noise=noise
+        )
         result = FitResult(
             method="map",
             problem=problem,
@@ -214,13 +218,13 @@ def fit(
             sd=sd,
             orientation=rules,
             stats=stats,
-            posterior=datatree(problem, draws_, None, method="map", sharing=sharing, seed=seed),
+            posterior=tree,
             mode=found,
             sharing=sharing,
             state_fit=fitness,
             dependence=pairs,
             samples=sample_table(problem, layout, found.flat),
-            noise=noise_table(problem, layout, found.flat, cov),
+            noise=noise,
         )
         return _finish(result, issues + _undetermined_issue(result))
     sampled_layout, sampled_mode, given_loose = layout, found, None
@@ -246,6 +250,9 @@ def fit(
     )
     draws_ = np.array(samples.params)
     draws_[:, :, flips] = flip(draws_[:, :, flips])
+    needed = spec is not None or samples.loose_constraints
+    laplace = laplace_cov(layout, found) if needed else None  # (flat covariance, sds)
+    noise = None if spec is None else noise_table(problem, layout, found.flat, laplace[0])
     posterior = datatree(
         problem,
         draws_,
@@ -254,10 +261,9 @@ def fit(
         sharing=sharing,
         seed=seed,
         loose=(samples.loose_features, samples.loose_constraints),
+        noise=noise,
     )
     stats = posterior_stats(posterior, problem.constraints)
-    needed = spec is not None or samples.loose_constraints
-    laplace = laplace_cov(layout, found) if needed else None  # (flat covariance, sds)
     result = FitResult(
         method="nuts",
         problem=problem,
@@ -271,7 +277,7 @@ def fit(
         state_fit=fitness,
         dependence=pairs,
         samples=sample_table(problem, layout, found.flat),
-        noise=None if spec is None else noise_table(problem, layout, found.flat, laplace[0]),
+        noise=noise,
     )
     check_sd = result.sd
     if samples.loose_constraints:

@@ -19,7 +19,15 @@ PRIOR = (
 
 
 def datatree(
-    problem: Problem, draws, stats, *, method: str, sharing: str, seed: int, loose=((), ())
+    problem: Problem,
+    draws,
+    stats,
+    *,
+    method: str,
+    sharing: str,
+    seed: int,
+    loose=((), ()),
+    noise: pd.DataFrame | None = None,
 ):
     """The ArviZ DataTree of ``posterior.nc``: ``b c d e f``, dims (chain, draw, constraint).
 
@@ -31,15 +39,22 @@ def datatree(
     none; :mod:`cspace_bayes.sampling`), whose sampler statistics are the
     ``loose_*`` variables of ``sample_stats``. The attributes ``prior`` and
     ``length_scale`` state the priors (:data:`PRIOR`).
+
+    With ``noise`` (the ``noise_scales.csv`` table of a fit with inferred noise
+    scales, :func:`~cspace_bayes.sample_results.noise_table`), the group
+    ``noise_scales`` holds its columns over the dimension ``coordinate``
+    (``y, z, theta, delta``): the stated sd, whether the scale was inferred, and the
+    scale's mode, Laplace sd and 90 % interval.
     """
     import arviz as az
+    import xarray as xr
 
     names = list(problem.constraints)
     specs = [problem.task.constraints[n] for n in names]
     groups = {"posterior": {p: draws[..., k] for k, p in enumerate(PARAMETER_NAMES)}}
     if stats is not None:
         groups["sample_stats"] = stats
-    return az.from_dict(
+    tree = az.from_dict(
         {
             **groups,
             "constant_data": {
@@ -75,6 +90,15 @@ def datatree(
             }
         },
     )
+    if noise is not None:
+        scales = xr.Dataset.from_dataframe(noise.set_index("coordinate"))
+        scales.attrs["description"] = (
+            "each coordinate's noise scale (the true noise sd over the task file's "
+            "stated_sd): its mode, Laplace sd and 90 % interval (of the log scale, "
+            "mapped back); where inferred is false the scale is held at 1"
+        )
+        tree["noise_scales"] = scales
+    return tree
 
 
 def posterior_stats(posterior, constraints) -> pd.DataFrame:
