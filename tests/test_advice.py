@@ -199,7 +199,11 @@ def test_a_trammel_gets_a_new_state_and_following_it_determines_the_wall(tmp_pat
     demos = demonstrations_from_frame(frame, task)
     found = [f for f in cb.validate(task, demos) if "only ever held together" in f]
     assert len(found) == 1 and found[0].startswith("constraint f-wall is only ever held")
-    result = fit(build_problem(task, demos), "map")  # sds under the prior's: no warning
+    # The mechanism leaves a flat valley: where along it the mode search stops depends
+    # on rounding, and with it whether f-wall's sd passes the "undetermined" line.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", cb.UndeterminedWarning)
+        result = fit(build_problem(task, demos), "map")
     flags = result.flags.set_index("constraint")
     assert flags.loc["f-wall", "status"] == "needs_more_demonstration"
     advice = advise(result, ["f-wall"])["f-wall"]
@@ -222,7 +226,7 @@ def test_a_trammel_gets_a_new_state_and_following_it_determines_the_wall(tmp_pat
         refit = fit(build_problem(task, more), "map")
     m = refit.constraints.index("f-wall")
     after = refit.sd[m, :3]
-    assert after.max() < before.max() / 10  # measured: 163 mm, then 5.5 mm
+    assert after.max() < before.max() / 10  # measured: 163 or 264 mm (by rounding), then 5.5 mm
     # And the wall and the corner are where they are: (b, c, d) = (-0.5, 0.2, 0.05) m with
     # the normal (-1, 0) towards the approach side. (The advice's predicted sds, 2, 0.33
     # and 2 mm, were computed at the first fit's parameters, which the mechanism left

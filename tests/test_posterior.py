@@ -278,6 +278,7 @@ def test_degenerate_data_give_a_wide_posterior_and_a_warning(method):
         attrs = result.posterior.posterior.attrs
         assert attrs["loose_constraints"] == "b-8"
         assert attrs["loose_features"] == "vertex b-8:b, edge b-8:8"
+        assert attrs["main_constraints"] == "b-10"  # the main block's counts spare b-8
         assert "loose_diverging" in result.posterior.sample_stats
         assert "in the block of" not in flags.loc["b-10", "reasons"]
 

@@ -216,6 +216,7 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch)
     assert "sampling (warm-up, then draws)" in bar and "500/500" in bar  # every iteration
     assert samples.loose_features == ("edge 8",)
     assert samples.loose_constraints == ("b-8",)
+    assert samples.main_constraints == ("b-10", "b-8")  # b-8's vertex b is in the main block
     assert set(samples.stats) == {
         f"{prefix}{name}"
         for prefix in ("", "loose_")
@@ -236,6 +237,7 @@ def test_two_blocks_sample_the_prior_when_there_are_no_data(capsys, monkeypatch)
     one = run_nuts(empty, found, 1.0, loose=(), progress=True, **settings)
     assert "500/500" in capsys.readouterr().err  # numpyro's bar, or ours under a chain method
     assert one.loose_features == () and "loose_diverging" not in one.stats
+    assert one.main_constraints == ("b-10", "b-8")  # one block: it holds every constraint
     np.testing.assert_allclose(one.params[..., :3].std(axis=(0, 1)), 1.0, rtol=0.15)
 
 
@@ -310,8 +312,9 @@ def test_spread_chains_give_each_chain_what_vmap_gives_it():
     assert len(spread[0].sharding.device_set) == 2
 
 
-def fake_result(main_divergent, loose_divergent):
-    """A stand-in for a nuts FitResult with given divergences per block (2 chains × 50)."""
+def fake_result(main_divergent, loose_divergent, main_constraints=None):
+    """A stand-in for a nuts FitResult with given divergences per block (2 chains × 50);
+    ``main_constraints`` the posterior's attribute (absent, as in older files, if None)."""
     diverging = np.zeros((2, 50), dtype=bool)
     diverging.flat[:main_divergent] = True
     loose = np.zeros((2, 50), dtype=bool)
@@ -327,7 +330,13 @@ def fake_result(main_divergent, loose_divergent):
                 "loose_energy": energy,
             },
         },
-        attrs={"posterior": {"loose_features": "edge 8", "loose_constraints": "b-8"}},
+        attrs={
+            "posterior": {
+                "loose_features": "edge 8",
+                "loose_constraints": "b-8",
+                **({} if main_constraints is None else {"main_constraints": main_constraints}),
+            }
+        },
     )
     return types.SimpleNamespace(method="nuts", posterior=tree, constraints=["b-10", "b-8"])
 
@@ -338,6 +347,21 @@ def test_the_loose_blocks_divergences_count_only_against_its_constraints():
     assert figures["b-8"] == ["7 divergent transitions in the block of edge 8"]
     figures = _run_figures(fake_result(main_divergent=2, loose_divergent=0))
     assert figures == {"b-10": ["2 divergent transitions"], "b-8": ["2 divergent transitions"]}
+
+
+def test_the_main_blocks_divergences_count_only_against_the_constraints_it_holds():
+    # b-8 moves with the main block (its vertex b is there): the main block's count
+    both = fake_result(main_divergent=2, loose_divergent=0, main_constraints="b-10, b-8")
+    assert _run_figures(both) == {
+        "b-10": ["2 divergent transitions"],
+        "b-8": ["2 divergent transitions"],
+    }
+    # where b-8 moves with loose features alone, the main block's do not count against it
+    figures = _run_figures(
+        fake_result(main_divergent=2, loose_divergent=3, main_constraints="b-10")
+    )
+    assert figures["b-10"] == ["2 divergent transitions"]
+    assert figures["b-8"] == ["3 divergent transitions in the block of edge 8"]
 
 
 def test_the_whitening_survives_a_saddle_and_a_huge_spread_of_curvatures(rng):

@@ -94,16 +94,14 @@ def _path_on_surface(phi, params, q_desired, metric):
 
 
 @functools.partial(jax.jit, static_argnums=(0,))
-def _segment_information(phi, flat, layout: Layout, q, weight, m):
-    """Σ_i w_i h_i h_iᵀ / (g_i Σ g_iᵀ) over the samples ``q`` of constraint ``m`` (traced,
-    so one compilation serves every constraint of a model and every path)."""
-
-    def residual(x, point):  # point: the flat parameter vector
-        return phi(x, constraint_params(layout, point)[m])
-
-    h = jax.vmap(jax.grad(residual, argnums=1), (0, None))(q, flat)  # (n, P)
-    g = jax.vmap(jax.grad(residual, argnums=0), (0, None))(q, flat)  # (n, 4)
-    s = noise_covariance(g.T[None], jnp.asarray(layout.noise_var))[0, 0]  # (n,)
+def _segment_information(phi, params, jac, noise_var, q, weight):
+    """Σ_i w_i h_i h_iᵀ / (g_i Σ g_iᵀ) over the samples ``q`` of one constraint, with
+    h_i = (∂φ/∂params) ``jac``: ``jac`` (5, P) is the Jacobian of its (b, c, d, e, f) in
+    the flat vector, the same for every sample (so one compilation serves every
+    constraint of a model and every path)."""
+    h = jax.vmap(jax.grad(phi, argnums=1), (0, None))(q, params) @ jac  # (n, P)
+    g = jax.vmap(jax.grad(phi, argnums=0), (0, None))(q, params)  # (n, 4)
+    s = noise_covariance(g.T[None], noise_var)[0, 0]  # (n,)
     return jnp.einsum("np,nq,n->pq", h, h, weight / s)
 
 
@@ -112,8 +110,15 @@ def segment_information(layout: Layout, flat, m: int, q, weight=None) -> np.ndar
     add, each counted ``weight`` (n,) times (default once)."""
     q = jnp.asarray(q)
     weight = jnp.ones(len(q)) if weight is None else jnp.asarray(weight, dtype=jnp.float64)
-    phi = layout.models[m].phi
-    return np.asarray(_segment_information(phi, jnp.asarray(flat), layout, q, weight, m))
+    params, jac = _params_and_jacobian(layout, jnp.asarray(flat))
+    phi, noise_var = layout.models[m].phi, jnp.asarray(layout.noise_var)
+    return np.asarray(_segment_information(phi, params[m], jac[m], noise_var, q, weight))
+
+
+@jax.jit
+def _params_and_jacobian(layout: Layout, flat):
+    """Every constraint's (b, c, d, e, f) (m, 5) and their Jacobian (m, 5, P)."""
+    return constraint_params(layout, flat), jax.jacfwd(constraint_params, argnums=1)(layout, flat)
 
 
 def _predicted(jac, cov, layout, m):
@@ -198,8 +203,7 @@ def advise(result, constraints) -> dict[str, Advice]:
     flat = np.asarray(result.mode.flat)[: layout.size]  # the features (robust: no nuisance)
     info = fisher_information(layout, flat, task.length_scale)
     rate = data_rate(problem)
-    params = np.asarray(constraint_params(layout, flat))
-    jac = np.asarray(jax.jacfwd(lambda x: constraint_params(layout, x))(jnp.asarray(flat)))
+    params, jac = (np.asarray(a) for a in _params_and_jacobian(layout, jnp.asarray(flat)))
     noise_var = np.asarray(layout.noise_var)
     out = {}
     for name in constraints:

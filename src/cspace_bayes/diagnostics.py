@@ -5,9 +5,10 @@ Three kinds of check give each constraint a status (``flags.csv``):
 * **convergence** (``nuts`` only), with ArviZ's figures: R-hat above
   :data:`RHAT_MAX`, bulk or tail ESS below :data:`ESS_MIN`, any divergent
   transition, E-BFMI below :data:`BFMI_MIN` in any chain; divergences and E-BFMI
-  belong to the whole run, so they count against every constraint, except those
-  of the block of loose features (:mod:`cspace_bayes.sampling`), which count
-  against the constraints that use them;
+  belong to a block of the sampler, so they count against the constraints that
+  move with its features: those of the main block against every constraint but
+  the ones that move with loose features alone, those of the block of loose
+  features (:mod:`cspace_bayes.sampling`) against the constraints that use them;
 * **determination** (``map`` and ``nuts``): the sd of b, c or d above the task's
   ``tolerance.length``, the sd of the normal direction atan2(f, e) above
   ``tolerance.angle`` (its sd is √(sd(e)² + sd(f)²) to first order), or a posterior
@@ -96,16 +97,20 @@ def _block_figures(posterior, prefix: str, where: str) -> list[str]:
 
 
 def _run_figures(result: FitResult) -> dict[str, list[str]]:
-    """Divergences and E-BFMI per constraint: properties of the whole run, except
-    that the block of loose features (:mod:`cspace_bayes.sampling`) counts only
-    against the constraints that use them."""
+    """Divergences and E-BFMI per constraint, per block of the sampler: those of the
+    main block count against the constraints that move with its features (the
+    posterior's ``main_constraints``; every constraint in a file without it), those
+    of the block of loose features (:mod:`cspace_bayes.sampling`) against the
+    constraints that use them."""
     if result.method != "nuts":
         return {}
     posterior = result.posterior
     run = _block_figures(posterior, "", "")
     attrs = posterior.posterior.attrs
     loose = [c for c in attrs.get("loose_constraints", "").split(", ") if c]
-    figures = {name: list(run) for name in result.constraints}
+    main = attrs.get("main_constraints")
+    main = set(result.constraints) if main is None else set(main.split(", "))
+    figures = {name: list(run) if name in main else [] for name in result.constraints}
     if loose:
         where = f" in the block of {attrs['loose_features']}"
         for name in loose:

@@ -260,7 +260,7 @@ def fit(
         method="nuts",
         sharing=sharing,
         seed=seed,
-        loose=(samples.loose_features, samples.loose_constraints),
+        loose=(samples.loose_features, samples.loose_constraints, samples.main_constraints),
         noise=noise,
     )
     stats = posterior_stats(posterior, problem.constraints)

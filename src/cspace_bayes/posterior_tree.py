@@ -26,7 +26,7 @@ def datatree(
     method: str,
     sharing: str,
     seed: int,
-    loose=((), ()),
+    loose=((), (), None),
     noise: pd.DataFrame | None = None,
 ):
     """The ArviZ DataTree of ``posterior.nc``: ``b c d e f``, dims (chain, draw, constraint).
@@ -37,7 +37,9 @@ def datatree(
     ``loose_features`` and ``loose_constraints`` name, comma-separated, the features
     sampled in a block of their own and the constraints that use them (empty when
     none; :mod:`cspace_bayes.sampling`), whose sampler statistics are the
-    ``loose_*`` variables of ``sample_stats``. The attributes ``prior`` and
+    ``loose_*`` variables of ``sample_stats``, and ``main_constraints`` the
+    constraints that move with a feature of the main block (all of them without a
+    loose block; ``None`` for ``loose[2]`` means all). The attributes ``prior`` and
     ``length_scale`` state the priors (:data:`PRIOR`).
 
     With ``noise`` (the ``noise_scales.csv`` table of a fit with inferred noise
@@ -83,6 +85,7 @@ def datatree(
                     {
                         "loose_features": ", ".join(loose[0]),
                         "loose_constraints": ", ".join(loose[1]),
+                        "main_constraints": ", ".join(names if loose[2] is None else loose[2]),
                     }
                     if method == "nuts"
                     else {}

@@ -17,7 +17,12 @@ from cspace_bayes.posterior import Mode
 from cspace_bayes.sampling import blocks as _blocks
 from cspace_bayes.sampling import kernels as _kernels
 from cspace_bayes.sampling.chains import CHAIN_METHODS, chain_devices, spread_chains
-from cspace_bayes.sampling.coordinates import coordinates, feature_names, flat_from_y
+from cspace_bayes.sampling.coordinates import (
+    coordinates,
+    feature_names,
+    flat_from_y,
+    moving_constraints,
+)
 from cspace_bayes.sampling.kernels import SITES, ConditionalNUTS, whitened_model
 from cspace_bayes.sampling.progress import Progress, TickingGibbs, TickingNUTS
 from cspace_bayes.sampling.whitening import Whitening, whitening, y_from_z
@@ -32,13 +37,17 @@ class Samples(NamedTuple):
     (chain, draw) of the main block's NUTS and, when some features were sampled in a
     block of their own, the same with the prefix ``loose_`` for that block.
     ``loose_features`` names those features and ``loose_constraints`` the
-    constraints that move with them (:func:`moving_constraints`).
+    constraints that move with them (:func:`moving_constraints`);
+    ``main_constraints`` names those that move with a feature of the main block (every
+    constraint when there is no loose block), so that each block's divergences can
+    be counted against the constraints it holds.
     """
 
     params: np.ndarray  # (chain, draw, m, 5)
     stats: dict  # name -> (chain, draw)
     loose_features: tuple[str, ...] = ()
     loose_constraints: tuple[str, ...] = ()
+    main_constraints: tuple[str, ...] = ()
 
 
 @jax.jit
@@ -163,9 +172,11 @@ def run_nuts(
             key = f"block_states.{j}.{field}" if loose else field
             stats[prefix + names[field]] = np.asarray(got[key])
     features = feature_names(layout)
+    main = moving_constraints(layout, coords.frame, sorted(set(range(every)) - set(loose)))
     return Samples(
         params=np.asarray(params),
         stats=stats,
         loose_features=tuple(features[f] for f in loose),
         loose_constraints=tuple(layout.constraints[k] for k in uses),
+        main_constraints=tuple(layout.constraints[k] for k in main),
     )
