@@ -388,3 +388,47 @@ def test_the_whitening_survives_a_saddle_and_a_huge_spread_of_curvatures(rng):
     expected = (vectors / np.maximum(np.abs(curvatures), 1.0)) @ vectors.T
     root = inverse_root(hessian, 1.0)
     np.testing.assert_allclose(root @ root.T, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_chains_start_dispersed_reproducibly_and_only_where_the_density_allows():
+    import jax.numpy as jnp
+    import scipy.stats
+
+    from cspace_bayes.sampling.starts import DISPERSION, DROP_TAIL, dispersed_starts
+
+    def gaussian(zs):
+        return -0.5 * sum(jnp.sum(z**2) for z in zs)
+
+    key = jax.random.PRNGKey(3)
+    starts = dispersed_starts(key, [3, 2], 400, gaussian)
+    again = dispersed_starts(key, [3, 2], 400, gaussian)
+    for got, same in zip(starts, again, strict=True):
+        np.testing.assert_array_equal(got, same)  # reproducible from the key
+    every = np.concatenate(starts, axis=1)
+    assert every.shape == (400, 5)
+    # Overdispersed: sd DISPERSION in whitened units (400 × 5 draws: within 5 %), and
+    # not one chain at the mode (a Gaussian's drop passes the floor in 0.1 % of draws).
+    np.testing.assert_allclose(every.std(), DISPERSION, rtol=0.05)
+    assert (np.abs(every).sum(axis=1) > 0).mean() > 0.99
+
+    def ball(zs):  # finite within a radius of 1 only
+        r2 = sum(jnp.sum(z**2) for z in zs)
+        return jnp.where(r2 < 1.0, -0.5 * r2, -jnp.inf)
+
+    inside = np.concatenate(dispersed_starts(key, [3, 2], 50, ball), axis=1)
+    assert (np.sum(inside**2, axis=1) < 1.0).all()  # halved until finite
+    assert (np.abs(inside).sum(axis=1) > 0).all()
+
+    def steep(zs):  # 100 times the Gaussian's curvature: a start is halved until its drop
+        return -50.0 * sum(jnp.sum(z**2) for z in zs)  # is under the floor's
+
+    (far,) = dispersed_starts(key, [5], 50, steep)
+    drops = 50.0 * np.sum(far**2, axis=1)
+    assert (drops <= 0.5 * DISPERSION**2 * scipy.stats.chi2.ppf(1 - DROP_TAIL, 5)).all()
+    assert (drops > 0).all()
+
+    def nowhere(zs):  # finite at the mode alone: every chain starts there
+        r2 = sum(jnp.sum(z**2) for z in zs)
+        return jnp.where(r2 == 0.0, 0.0, -jnp.inf)
+
+    assert all((s == 0).all() for s in dispersed_starts(key, [2], 3, nowhere))

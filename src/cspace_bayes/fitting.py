@@ -3,7 +3,7 @@
 The pipeline of ``map`` and ``nuts``: a noise-aware algebraic start for each
 constraint (:mod:`cspace_bayes.fns`, or TLS-free zeros for a model without a
 linear form), the posterior mode (:func:`cspace_bayes.posterior.find_mode`),
-then either the Laplace standard deviations (``map``) or NUTS from the mode
+then either the Laplace standard deviations (``map``) or NUTS around the mode
 (``nuts``). Reported normals point to the approach side
 (:mod:`cspace_bayes.orientation`).
 """

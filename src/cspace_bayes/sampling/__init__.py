@@ -1,4 +1,4 @@
-r"""NUTS (numpyro) from the posterior mode, in whitened coordinates, in one block or two.
+r"""NUTS (numpyro) around the posterior mode, in whitened coordinates, in one block or two.
 
 The sampler's coordinates are :math:`y = (c, d \text{ per vertex}; s, w \text{ per edge})`
 with the normal angle :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w`: each line has
@@ -38,7 +38,8 @@ The package, one module per responsibility (as blackjax lays out its samplers):
 :mod:`~cspace_bayes.sampling.coordinates` (the reparametrisation),
 :mod:`~cspace_bayes.sampling.whitening`, :mod:`~cspace_bayes.sampling.blocks` (which
 features are loose), :mod:`~cspace_bayes.sampling.kernels` (the numpyro model and
-kernels), :mod:`~cspace_bayes.sampling.chains` (devices), :mod:`~cspace_bayes.sampling.progress`,
+kernels), :mod:`~cspace_bayes.sampling.chains` (devices), :mod:`~cspace_bayes.sampling.starts`
+(dispersed starting points), :mod:`~cspace_bayes.sampling.progress`,
 and :mod:`~cspace_bayes.sampling.run`, which assembles them in :func:`run_nuts`.
 """
 
@@ -54,10 +55,12 @@ from cspace_bayes.sampling.coordinates import (
 )
 from cspace_bayes.sampling.kernels import LOOSE_TREE_DEPTH, TARGET_ACCEPT, whitened_model
 from cspace_bayes.sampling.run import Samples, run_nuts
+from cspace_bayes.sampling.starts import DISPERSION, dispersed_starts
 from cspace_bayes.sampling.whitening import Whitening, whitening
 
 __all__ = [
     "CHAIN_METHODS",
+    "DISPERSION",
     "LOOSE_RATIO",
     "LOOSE_TREE_DEPTH",
     "TARGET_ACCEPT",
@@ -67,6 +70,7 @@ __all__ = [
     "Whitening",
     "chain_devices",
     "coordinates",
+    "dispersed_starts",
     "feature_names",
     "loose_features",
     "make_frame",

@@ -25,6 +25,7 @@ from cspace_bayes.sampling.coordinates import (
 )
 from cspace_bayes.sampling.kernels import SITES, ConditionalNUTS, whitened_model
 from cspace_bayes.sampling.progress import Progress, TickingGibbs, TickingNUTS
+from cspace_bayes.sampling.starts import dispersed_starts
 from cspace_bayes.sampling.whitening import Whitening, whitening, y_from_z
 
 __all__ = ["Samples", "run_nuts"]
@@ -74,10 +75,12 @@ def run_nuts(
     progress: bool = False,
     loose: tuple[int, ...] | None = None,
 ) -> Samples:
-    """Sample the posterior with numpyro's NUTS in whitened coordinates, from the mode.
+    """Sample the posterior with numpyro's NUTS in whitened coordinates, around the mode.
 
-    Every chain starts at the mode; the dense mass matrix is adapted from the
-    identity, which the whitening makes a good first guess. ``max_tree_depth``
+    Every chain starts at its own dispersed point around the mode
+    (:func:`~cspace_bayes.sampling.starts.dispersed_starts`), so that R-hat can see what
+    the chains miss; the dense mass matrix is adapted from the identity, which the
+    whitening makes a good first guess. ``max_tree_depth``
     bounds a trajectory at 2**depth leapfrog steps (numpyro's default, 10).
     Features that :func:`loose_features` finds in the plain coordinates (or the
     feature indices ``loose``, vertices first, when given) are sampled in a block of
@@ -140,8 +143,17 @@ def run_nuts(
         progress_bar=progress and bar is None,
     )
     sites = SITES[: len(blocks)]
-    shape = (chains,) if chains > 1 else ()
-    init = {name: jnp.zeros((*shape, len(i))) for name, i in zip(sites, blocks, strict=True)}
+
+    def log_density(zs):
+        zs = [jnp.asarray(z) for z in zs]
+        return _kernels.blocked_log_density_jit(layouts, white, zs, length_scale, False)
+
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)  # not the sampler's own key
+    starts = dispersed_starts(key, [len(i) for i in blocks], chains, log_density)
+    init = {
+        name: jnp.asarray(start if chains > 1 else start[0])
+        for name, start in zip(sites, starts, strict=True)
+    }
     fields = ("diverging", "energy", "num_steps", "accept_prob")
     if loose:
         extra = tuple(f"block_states.{j}.{name}" for j in (0, 1) for name in fields)
