@@ -19,7 +19,7 @@ SEEDS = range(20)
 
 @pytest.fixture(scope="module")
 def catalogue():
-    """20 scenes and their true paths (generation only, no fit: about 30-50 s, so the
+    """20 scenes and their true paths (generation only, no fit: about 30-40 s, so the
     tests that use them are in the slow tier; the fast tier checks a few seeds)."""
     scenes = [random_scene(seed) for seed in SEEDS]
     return scenes, [s.paths for s in scenes]

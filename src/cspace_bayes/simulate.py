@@ -332,8 +332,8 @@ _MODEL_INDEX = {name: k for k, name in enumerate(MODELS)}
 _PADDED_ITERATIONS = 12
 
 #: The row counts that padded paths are rounded up to (longer ones go in chunks of the
-#: last): few shapes, so few compilations.
-_PADDED_ROWS = (32, 256, 2048)
+#: last): few shapes, so few compilations, and at most twice the rows projected.
+_PADDED_ROWS = (32, 64, 128, 256, 512, 1024, 2048)
 
 #: The projection's metric where a segment holds θ: θ moves 10⁴ times less than y and z.
 _HOLD_THETA_METRIC = np.diag([1.0, 1.0, 1e-4, 0.001])
@@ -362,8 +362,9 @@ def _project_segment(
     """Project a segment's desired path onto the named C-surfaces at the given φ targets.
 
     ``pad`` rounds the number of rows up to one of :data:`_PADDED_ROWS` (repeating the
-    last), or to a multiple of the largest, so that paths of many lengths share three
-    compiled projections (each row is projected on its own: padding changes no row).
+    last), or to a multiple of the largest, so that paths of many lengths share a few
+    compiled projections, and no path is padded to more than twice its rows (each row
+    is projected on its own: padding changes no row).
     ``delta_weight`` replaces the metric's weight of δ (0.001: how readily the projection
     moves δ; 0 holds δ where the other coordinates can meet the surfaces).
     """
