@@ -239,7 +239,11 @@ def advise(result, constraints) -> dict[str, Advice]:
                 # Samples off the surface count zero times (a finite stand-in keeps the
                 # shape, hence the compilation, the same for every path).
                 path[~good] = path[good][0]
-                info_path = segment_information(layout, flat, m, path, good.astype(float))
+                info_path = np.asarray(
+                    _segment_information(
+                        model.phi, params[m], jac[m], noise_var, path, good.astype(float)
+                    )
+                )
                 per_sample = info_path / good.sum()
                 segments[widen].append((variable, lo, hi, lo0, hi0, per_sample))
         best = None  # the candidate with the smallest worst ratio sd / tolerance

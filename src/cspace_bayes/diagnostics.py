@@ -96,6 +96,11 @@ def _block_figures(posterior, prefix: str, where: str) -> list[str]:
     return out
 
 
+def _names(text: str) -> list[str]:
+    """The names of a comma-separated posterior attribute (none for an empty one)."""
+    return [name for name in text.split(", ") if name]
+
+
 def _run_figures(result: FitResult) -> dict[str, list[str]]:
     """Divergences and E-BFMI per constraint, per block of the sampler: those of the
     main block count against the constraints that move with its features (the
@@ -107,9 +112,9 @@ def _run_figures(result: FitResult) -> dict[str, list[str]]:
     posterior = result.posterior
     run = _block_figures(posterior, "", "")
     attrs = posterior.posterior.attrs
-    loose = [c for c in attrs.get("loose_constraints", "").split(", ") if c]
+    loose = _names(attrs.get("loose_constraints", ""))
     main = attrs.get("main_constraints")
-    main = set(result.constraints) if main is None else set(main.split(", "))
+    main = set(result.constraints) if main is None else set(_names(main))
     figures = {name: list(run) if name in main else [] for name in result.constraints}
     if loose:
         where = f" in the block of {attrs['loose_features']}"
