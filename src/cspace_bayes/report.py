@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import base64
 import datetime
+import functools
 import html
 import io
 import math
@@ -43,6 +44,7 @@ from cspace_bayes.outputs import (
 )
 from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
+from cspace_bayes.rows import map_rows, padded_size
 
 __all__ = ["load_truth", "report_html", "write_report"]
 
@@ -130,13 +132,25 @@ def _estimates(summary: pd.DataFrame, column: str, constraints) -> np.ndarray:
     return table.reindex(index=list(constraints), columns=list(PARAMETER_NAMES)).to_numpy()
 
 
-def _phi_grid(model, q, params):
-    """φ for every (params row, q row): shape (len(params), len(q))."""
+@functools.cache
+def _phi_over_q(phi):
+    """``params, q -> φ(q[j]; params)`` for every row ``j``: made once per model."""
     import jax
-    import jax.numpy as jnp
 
-    over_q = jax.vmap(model.phi, (0, None))
-    return np.asarray(jax.vmap(over_q, (None, 0))(jnp.asarray(q), jnp.asarray(params)))
+    over_q = jax.vmap(phi, (0, None))
+    return lambda params, q: over_q(q, params)
+
+
+def _phi_grid(model, q, params):
+    """φ for every (params row, q row): shape (len(params), len(q)).
+
+    Both sets of rows are padded to a power of two (:func:`~cspace_bayes.rows.map_rows`),
+    so a report compiles a few functions per model, not one per constraint and panel.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    n = len(q)
+    padded = np.pad(q, [(0, padded_size(n) - n), (0, 0)], mode="edge")
+    return map_rows(_phi_over_q(model.phi), np.asarray(params, dtype=np.float64), padded)[:, :n]
 
 
 def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None, suspect=None):
