@@ -371,14 +371,16 @@ def _project_segment(
     n = len(q_desired)
     if not names:
         return np.array(q_desired)
-    params = np.zeros((MAX_SLOTS, 5))
-    model_index = np.zeros(MAX_SLOTS, dtype=np.int32)
-    mask = np.zeros(MAX_SLOTS)
+    # One slot for one constraint (most segments: four times less work per row), else all.
+    slots = 1 if len(names) == 1 else MAX_SLOTS
+    params = np.zeros((slots, 5))
+    model_index = np.zeros(slots, dtype=np.int32)
+    mask = np.zeros(slots)
     for k, name in enumerate(names):
         params[k] = scene.params(name)
         model_index[k] = _MODEL_INDEX[scene.constraints[name][0]]
         mask[k] = 1.0
-    padded = np.zeros((n, MAX_SLOTS))
+    padded = np.zeros((n, slots))
     padded[:, : len(names)] = targets
     rows = n
     if pad:
@@ -396,9 +398,9 @@ def _project_segment(
         projector(
             jnp.asarray(metric),
             jnp.asarray(q_desired[start : start + chunk]),
-            jnp.broadcast_to(params, (chunk, MAX_SLOTS, 5)),
-            jnp.broadcast_to(model_index, (chunk, MAX_SLOTS)),
-            jnp.broadcast_to(mask, (chunk, MAX_SLOTS)),
+            jnp.broadcast_to(params, (chunk, slots, 5)),
+            jnp.broadcast_to(model_index, (chunk, slots)),
+            jnp.broadcast_to(mask, (chunk, slots)),
             jnp.asarray(padded[start : start + chunk]),
         )
         for start in range(0, rows, chunk)
