@@ -1,5 +1,6 @@
 """MAP and NUTS: exact on noise-free data, near the truth with noise, ArviZ-ready output."""
 
+import dataclasses
 import math
 import warnings
 
@@ -341,3 +342,50 @@ def test_a_start_where_two_surfaces_coincide_is_turned_until_finite():
     assert set(changed) <= set(2 * nv + 2 * np.arange(len(layout.edges)) + 1)  # normals only
     assert np.abs(moved - start).max() <= 0.5
     np.testing.assert_array_equal(finite_start(layout, moved, 1.0), moved)  # finite: kept
+
+
+def test_each_part_may_have_its_own_prior_length_scale():
+    """The prior's scale per length parameter follows its feature's part; the log prior and
+    the information's prior term use each its own."""
+    from cspace_bayes.kcr import fisher_information
+    from cspace_bayes.posterior import log_prior, prior_scales
+    from cspace_bayes.problem import prior_length_scale
+
+    problem = degenerate_data()
+    task = dataclasses.replace(problem.task, part_length_scales=(("body", 0.1),))
+    layout = make_layout(problem, "independent")
+    assert prior_length_scale(problem.task, layout) == 1.0  # no part of its own: one L
+    scales = prior_scales(layout, task.prior_scale)
+    assert scales == prior_length_scale(task, layout)
+    # Vertices (body) first, two lengths each, then each edge's b (environment).
+    parts = [f.part for f in layout.vertices for _ in "cd"] + [f.part for f in layout.edges]
+    assert scales == tuple(0.1 if p == "body" else 1.0 for p in parts) and "body" in parts
+    flat = np.random.default_rng(1).normal(size=layout.size)
+    lengths = flat[layout.length_index]
+    expected = -0.5 * np.sum((lengths / np.array(scales)) ** 2)
+    np.testing.assert_allclose(float(log_prior(layout, flat, scales)), expected, rtol=1e-14)
+    extra = fisher_information(layout, flat, scales) - fisher_information(layout, flat, 1.0)
+    np.testing.assert_allclose(
+        np.diag(extra)[layout.length_index], 1 / np.array(scales) ** 2 - 1.0, atol=1e-9
+    )
+
+
+@pytest.mark.slow
+def test_a_parts_own_length_scale_bounds_what_the_data_leave_open():
+    """b-8's wall is touched at one configuration: its sds are the prior's (over 0.4 m with
+    L = 1 m, test above). With 0.1 m for the body's and the environment's features they
+    are bounded by that instead, the flags say so, and the floor's b-10 is as before."""
+    problem = degenerate_data()
+    parts = (("body", 0.1), ("environment", 0.1))
+    problem = dataclasses.replace(
+        problem, task=dataclasses.replace(problem.task, part_length_scales=parts)
+    )
+    with pytest.warns(UndeterminedWarning, match="the data do not determine b-8"):
+        result = fit(problem, "map", sharing="independent")
+    b8, b10 = result.constraints.index("b-8"), result.constraints.index("b-10")
+    assert 0.04 < result.sd[b8, :3].min() and result.sd[b8, :3].max() < 0.1  # measured 63-86 mm
+    assert result.sd[b10, :3].max() < 0.006  # measured 2.9-5.2 mm, as with L = 1 m
+    assert "prior's 0.1 m" in check(result).set_index("constraint").loc["b-8", "reasons"]
+    attrs = result.posterior["posterior"].attrs
+    assert attrs["body_length_scale"] == attrs["environment_length_scale"] == 0.1
+    assert "0.1 m for the body's features, 0.1 m for the environment's" in attrs["prior"]

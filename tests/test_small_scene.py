@@ -131,7 +131,8 @@ def test_the_report_has_table_one_figures_and_flags_for_each_constraint(map_fit)
 def test_the_posterior_states_its_prior(map_fit):
     attrs = map_fit.posterior["posterior"].attrs
     assert attrs["length_scale"] == map_fit.task.length_scale == 1.0
-    assert attrs["prior"].startswith("c, d ~ N(0, (1 m)^2) per vertex and b ~ N(0, (1 m)^2)")
+    assert attrs["prior"].startswith("c, d ~ N(0, L^2) per vertex and b ~ N(0, L^2) per edge")
+    assert "with L = 1 m;" in attrs["prior"] and "body_length_scale" not in attrs
 
 
 def test_the_geometry_figure_draws_each_feature_in_its_frame(map_fit):

@@ -75,6 +75,17 @@ def test_round_trip_through_toml(tmp_path, unit):
             "[likelihood]\nrobustness = true\n\n[states]",
             r"likelihood\.robustness: unknown key \(did you mean 'robust'\?\)",
         ),
+        (
+            "[states]",
+            "[prior]\nbodylength_scale = 0.2\n\n[states]",
+            r"prior\.bodylength_scale: unknown key \(did you mean 'body_length_scale'\?\); use "
+            r"length_scale, body_length_scale",
+        ),
+        (
+            "[states]",
+            "[prior]\nhead_length_scale = 0\n\n[states]",
+            r"prior\.head_length_scale: 0 is not positive",
+        ),
     ],
 )
 def test_bad_task_files_name_the_key(tmp_path, old, new, expected):
@@ -113,3 +124,18 @@ def test_toml_syntax_error(tmp_path):
 def test_missing_task_file(tmp_path):
     with pytest.raises(InputError, match="cannot read the task file"):
         load_task(tmp_path / "nope.toml")
+
+
+def test_a_part_may_have_its_own_prior_length_scale_and_it_round_trips(tmp_path):
+    task = load_task(write(tmp_path, good()))
+    assert task.part_length_scales == () and task.prior_scale("body") == 1.0
+    text = good().replace("[states]", "[prior]\nbody_length_scale = 0.2\n\n[states]")
+    task = load_task(write(tmp_path, text))
+    assert task.length_scale == 1.0 and task.part_length_scales == (("body", 0.2),)
+    assert [task.prior_scale(p) for p in ("body", "head", "environment")] == [0.2, 1.0, 1.0]
+    # (b, c, d) of each constraint: b from its edge's part, c and d from its vertex's.
+    np.testing.assert_array_equal(
+        task.prior_scales(["h-3", "d-16"]), [[1.0, 0.2, 0.2], [1.0, 1.0, 1.0]]
+    )
+    again = load_task(write(tmp_path, task_to_toml(task), "again.toml"))
+    assert again.part_length_scales == (("body", 0.2),) and again.length_scale == 1.0

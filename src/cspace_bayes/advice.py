@@ -193,7 +193,7 @@ def advise(result, constraints) -> dict[str, Advice]:
     >>> advice["b-10"].text.split(" (")[0]
     'vary theta from -0.834 rad to 1.11 rad'
     """
-    from cspace_bayes.problem import make_layout
+    from cspace_bayes.problem import make_layout, prior_length_scale
 
     constraints = list(constraints)
     if not constraints or result.mode is None:
@@ -201,7 +201,7 @@ def advise(result, constraints) -> dict[str, Advice]:
     problem, task = result.problem, result.problem.task
     layout = make_layout(problem, result.sharing)
     flat = np.asarray(result.mode.flat)[: layout.size]  # the features (robust: no nuisance)
-    info = fisher_information(layout, flat, task.length_scale)
+    info = fisher_information(layout, flat, prior_length_scale(task, layout))
     rate = data_rate(problem)
     params, jac = (np.asarray(a) for a in _params_and_jacobian(layout, jnp.asarray(flat)))
     noise_var = np.asarray(layout.noise_var)

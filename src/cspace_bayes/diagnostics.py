@@ -219,7 +219,7 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
     "no check ran: method 'tls' gives no uncertainty"
     """
     task = result.problem.task
-    length_scale = task.length_scale
+    prior_scales = task.prior_scales(result.constraints)
     run = _run_figures(result)
     summary = result.summary()
     rows = []
@@ -241,10 +241,11 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
                     f"sd(normal direction) = {angle_sd / f:.3g} {unit} > tolerance "
                     f"{task.tolerance_angle / f:.3g} {unit}"
                 )
-            if np.any(sd[:3] > PRIOR_SHARE * length_scale):
+            wide = sd[:3] > PRIOR_SHARE * prior_scales[m]
+            if np.any(wide):
                 undetermined.append(
                     f"the data barely moved the prior (posterior sd above {PRIOR_SHARE:g} × the "
-                    f"prior's {length_scale:g} m)"
+                    f"prior's {prior_scales[m][wide].max():g} m)"
                 )
         if result.method == "nuts":
             own = summary[summary.constraint == name].set_index("parameter")

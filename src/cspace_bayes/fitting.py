@@ -32,7 +32,7 @@ from cspace_bayes.misfit import misfit_text, state_fit
 from cspace_bayes.orientation import flip, orient_all
 from cspace_bayes.posterior import find_mode, initial_flat, laplace_cov, laplace_draws
 from cspace_bayes.posterior_tree import datatree, posterior_stats
-from cspace_bayes.problem import Problem, make_layout
+from cspace_bayes.problem import Problem, make_layout, prior_length_scale
 from cspace_bayes.results import FitResult, fit_status
 from cspace_bayes.robust import Robust, explained_layout, log_width
 from cspace_bayes.sample_results import noise_table, sample_table
@@ -129,8 +129,8 @@ def fit(
         raise InputError(f"sharing {sharing!r} is unknown; use one of {', '.join(SHARING)}")
     if method == "tls":
         return _finish(fit_tls(problem), [])
-    length_scale = problem.task.length_scale
     layout = make_layout(problem, sharing)
+    length_scale = prior_length_scale(problem.task, layout)
     start = initial_flat(layout, starting_estimates(problem), length_scale)
     found, fitness, pairs = search_mode(layout, start, length_scale)
     spec = robust_settings(problem) if sharing == "joint" else None
@@ -308,8 +308,8 @@ def undetermined(result: FitResult, sd: np.ndarray | None = None) -> list[str]:
     sd = result.sd if sd is None else sd
     if sd is None:
         return []
-    length = result.problem.task.length_scale
-    lengths = sd[:, :3].max(axis=1) > PRIOR_SHARE * length
+    scales = result.problem.task.prior_scales(result.constraints)
+    lengths = (sd[:, :3] > PRIOR_SHARE * scales).any(axis=1)
     angles = np.hypot(sd[:, 3], sd[:, 4]) > UNDETERMINED_ANGLE
     return [c for c, bad in zip(result.constraints, lengths | angles, strict=True) if bad]
 
@@ -323,8 +323,9 @@ def _undetermined_issue(
     names = undetermined(result, sd)
     if not names:
         return []
-    widest = 1e3 * sd[[result.constraints.index(n) for n in names], :3].max()
-    prior = 1e3 * result.problem.task.length_scale
+    rows = [result.constraints.index(n) for n in names]
+    widest = 1e3 * sd[rows, :3].max()
+    prior = 1e3 * result.problem.task.prior_scales(names).max()
     apart = [n for n in names if n in loose]
     note = (
         f"; for {', '.join(apart)}, sampled apart by chains that do not cover the "

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.likelihood import Layout, constraint_sd, whitened_residuals
-from cspace_bayes.posterior import covariance
+from cspace_bayes.posterior import covariance, length_scales
 
 __all__ = ["KCRBound", "fisher_information", "kcr_bound"]
 
@@ -41,11 +41,12 @@ class KCRBound(NamedTuple):
     cov: np.ndarray
 
 
-def fisher_information(layout: Layout, flat, length_scale: float) -> np.ndarray:
-    """Fisher information of the flat parameter vector, with the weak prior's precision."""
+def fisher_information(layout: Layout, flat, length_scale) -> np.ndarray:
+    """Fisher information of the flat parameter vector, with the weak prior's precision
+    (``length_scale``: one, or one per length parameter, as in :mod:`cspace_bayes.posterior`)."""
     info = np.asarray(_information(jnp.asarray(flat), layout))
     prior = np.zeros(layout.size)
-    prior[layout.length_index] = 1.0 / length_scale**2
+    prior[layout.length_index] = 1.0 / length_scales(layout, length_scale) ** 2
     return info + np.diag(prior)
 
 
@@ -64,7 +65,7 @@ def _information(x, layout: Layout):
     return jac.T @ jac
 
 
-def kcr_bound(layout: Layout, flat, length_scale: float) -> KCRBound:
+def kcr_bound(layout: Layout, flat, length_scale) -> KCRBound:
     """The KCR bound at parameters ``flat`` (the truth, for a benchmark; an estimate otherwise)."""
     cov = covariance(fisher_information(layout, flat, length_scale))
     sd = constraint_sd(layout, flat, cov)

@@ -1,12 +1,16 @@
 r"""Priors, and the posterior mode with Laplace standard deviations.
 
-Priors (weakly informative, on the task's length scale :math:`L`,
-``[prior] length_scale`` in the task file, default 1 m):
+Priors (weakly informative, on the length scale :math:`L_p` of the feature's part
+:math:`p`: ``[prior] length_scale`` in the task file, default 1 m, or the part's own
+``[prior] <part>_length_scale``):
 
 .. math::
 
-    c, d \sim N(0, L^2) \text{ per vertex}, \qquad b \sim N(0, L^2) \text{ per edge}, \qquad
-    \alpha \text{ uniform on the circle per edge}.
+    c, d \sim N(0, L_p^2) \text{ per vertex}, \qquad b \sim N(0, L_p^2) \text{ per edge},
+    \qquad \alpha \text{ uniform on the circle per edge}.
+
+Every function here that takes ``length_scale`` takes either one :math:`L` for every
+feature or a tuple with one per length parameter (:func:`prior_scales`).
 
 The mode is found by least squares on the whitened residuals from a
 noise-aware algebraic start (:mod:`cspace_bayes.fns`), then Newton and
@@ -42,29 +46,63 @@ __all__ = [
     "initial_flat",
     "laplace_cov",
     "laplace_draws",
+    "length_scales",
     "log_posterior",
     "log_prior",
+    "prior_floor",
+    "prior_scales",
     "saddle_free",
 ]
 
 
-def log_prior(layout: Layout, flat, length_scale: float):
-    """Normal(0, L²) on every c, d and b; the angles' prior is uniform (a constant); with
-    the robust likelihood, its nuisance parameters' prior
-    (:func:`~cspace_bayes.robust.nuisance_log_prior`)."""
-    value = -0.5 * jnp.sum((flat[layout.length_index] / length_scale) ** 2)
+def prior_scales(layout: Layout, scale_of_part) -> tuple[float, ...]:
+    """The prior length scale of every length parameter (each vertex's c and d, then each
+    edge's b, in :attr:`~cspace_bayes.likelihood.Layout.length_index` order), from
+    ``scale_of_part(part)`` (for example :meth:`cspace_bayes.task.Task.prior_scale`).
+
+    A tuple, so that compiled functions can take it as a static argument, as a float.
+    """
+    vertices = [scale_of_part(f.part) for f in layout.vertices for _ in range(2)]
+    return tuple(float(v) for v in vertices + [scale_of_part(f.part) for f in layout.edges])
+
+
+def length_scales(layout: Layout, length_scale) -> np.ndarray:
+    """``length_scale`` (one float, or one per length parameter) as an array with one
+    scale per length parameter, shape ``(len(layout.length_index),)``.
+
+    >>> from cspace_bayes.likelihood import Layout
+    >>> length_scales(Layout((), (), (), (), (), ()), 1.0).shape
+    (0,)
+    """
+    n = len(layout.length_index)
+    return np.broadcast_to(np.asarray(length_scale, dtype=np.float64), (n,)).copy()
+
+
+def prior_floor(layout: Layout, length_scale) -> float:
+    r"""The prior's least precision, :math:`1 / \max_p L_p^2`: no direction of the
+    posterior is less curved than this (a floor for saddle-free steps and covariances)."""
+    scale = length_scales(layout, length_scale)
+    return 1.0 / float(scale.max() if scale.size else np.max(length_scale)) ** 2
+
+
+def log_prior(layout: Layout, flat, length_scale):
+    """Normal(0, L²) on every c, d and b (L per length parameter, :func:`length_scales`);
+    the angles' prior is uniform (a constant); with the robust likelihood, its nuisance
+    parameters' prior (:func:`~cspace_bayes.robust.nuisance_log_prior`)."""
+    scale = jnp.asarray(length_scales(layout, length_scale))
+    value = -0.5 * jnp.sum((flat[layout.length_index] / scale) ** 2)
     if layout.robust is not None:
         value = value + nuisance_log_prior(layout, flat)
     return value
 
 
-def log_posterior(layout: Layout, flat, length_scale: float):
+def log_posterior(layout: Layout, flat, length_scale):
     """Unnormalised log posterior density of the flat parameter vector (the features,
     then any free nuisance parameters of the robust likelihood)."""
     return log_prior(layout, flat, length_scale) + model_log_likelihood(layout, flat)
 
 
-def initial_flat(layout: Layout, params: np.ndarray, length_scale: float) -> np.ndarray:
+def initial_flat(layout: Layout, params: np.ndarray, length_scale) -> np.ndarray:
     """A starting point from per-constraint estimates (e.g. TLS), ``params`` (m, 5).
 
     Each feature takes the estimate of the constraint with the largest data set
@@ -84,9 +122,11 @@ def initial_flat(layout: Layout, params: np.ndarray, length_scale: float) -> np.
         if g not in seen_e:
             edge[g] = [b, math.atan2(f, e)]
             seen_e.add(g)
-    too_far = np.abs(vertex_cd) > 3 * length_scale
+    scale = length_scales(layout, length_scale)
+    nv = len(layout.vertices)
+    too_far = np.abs(vertex_cd) > 3 * scale[: 2 * nv].reshape(nv, 2)
     vertex_cd[too_far] = 0.0
-    edge[np.abs(edge[:, 0]) > 3 * length_scale, 0] = 0.0
+    edge[np.abs(edge[:, 0]) > 3 * scale[2 * nv :], 0] = 0.0
     return np.concatenate([vertex_cd.ravel(), edge.ravel()])
 
 
@@ -102,14 +142,15 @@ class Mode(NamedTuple):
     log_posterior: float
 
 
-def _residuals(flat, layout: Layout, length_scale: float):
+def _residuals(flat, layout: Layout, length_scale):
     """Whitened data residuals and prior residuals of the features, every sample explained
     by its label at the stated noise: the plain log posterior is −½ their squared norm."""
     data = [jnp.ravel(e) for e in whitened_residuals(layout, flat)]
-    return jnp.concatenate([*data, flat[layout.length_index] / length_scale])
+    scale = jnp.asarray(length_scales(layout, length_scale))
+    return jnp.concatenate([*data, flat[layout.length_index] / scale])
 
 
-def _objective(flat, layout: Layout, length_scale: float):
+def _objective(flat, layout: Layout, length_scale):
     return -log_posterior(layout, flat, length_scale)
 
 
@@ -120,7 +161,7 @@ _residuals_jac = jax.jit(jax.jacfwd(_residuals), static_argnums=2)
 _objective_value = jax.jit(_objective, static_argnums=2)
 
 
-def _gradient_and_hessian(flat, layout: Layout, length_scale: float):
+def _gradient_and_hessian(flat, layout: Layout, length_scale):
     """The gradient and the Hessian of the objective: on the fast path from the
     likelihood's per-state blocks (:func:`~cspace_bayes.likelihood.likelihood_derivatives`,
     about 3 times faster on the simulated spindle), otherwise from one
@@ -252,7 +293,7 @@ ROBUST_START_SCALE = 3.0
 START_TURNS = (0.02, 0.05, 0.1, 0.2, 0.5)
 
 
-def finite_start(layout: Layout, start, length_scale: float) -> np.ndarray:
+def finite_start(layout: Layout, start, length_scale) -> np.ndarray:
     """``start``, or where the whitened residuals are not finite there, the start with
     every edge's normal turned by the first of :data:`START_TURNS` that makes them
     finite (times a fixed standard normal draw per edge), and failing that with every
@@ -279,7 +320,8 @@ def finite_start(layout: Layout, start, length_scale: float) -> np.ndarray:
             moved = start.copy()
             moved[alphas] += turn * turns[alphas]
             if move_vertices:  # two vertices at one point: move them apart as well
-                moved[: 2 * nv] += 0.1 * turn * length_scale * turns[: 2 * nv]
+                scale = length_scales(layout, length_scale)[: 2 * nv]
+                moved[: 2 * nv] += 0.1 * turn * scale * turns[: 2 * nv]
             if finite(moved):
                 return moved
     raise ValueError(
@@ -288,7 +330,7 @@ def finite_start(layout: Layout, start, length_scale: float) -> np.ndarray:
     )
 
 
-def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
+def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     """Maximise the log posterior.
 
     First SciPy's trust-region least squares on the whitened residuals (robust
@@ -327,7 +369,8 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale: float) -> Mode:
         max_nfev=100,
         **robust,
     )
-    floor = 1.0 / length_scale**2  # the prior's precision bounds every curvature used
+    # The prior's least precision bounds every curvature used.
+    floor = prior_floor(layout, length_scale)
 
     def value(x):
         return _objective_value(x, layout, length_scale)

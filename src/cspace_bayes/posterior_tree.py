@@ -8,14 +8,31 @@ import pandas as pd
 from cspace_bayes.models import PARAMETER_NAMES
 from cspace_bayes.problem import Problem
 
-__all__ = ["angle_draws", "angle_stats", "datatree", "posterior_stats"]
+__all__ = ["angle_draws", "angle_stats", "datatree", "posterior_stats", "prior_attrs"]
 
 
 #: The priors, as the posterior's ``prior`` attribute states them (docs/model.md).
 PRIOR = (
-    "c, d ~ N(0, ({L:g} m)^2) per vertex and b ~ N(0, ({L:g} m)^2) per edge, centred on "
-    "each part's frame origin; the normal's angle atan2(f, e) uniform on the circle"
+    "c, d ~ N(0, L^2) per vertex and b ~ N(0, L^2) per edge, centred on each part's frame "
+    "origin, with L = {L:g} m{parts}; the normal's angle atan2(f, e) uniform on the circle"
 )
+
+
+def prior_attrs(task) -> dict:
+    """The attributes that state the priors: ``prior`` (:data:`PRIOR`), ``length_scale``
+    and any part's own ``<part>_length_scale``.
+
+    >>> from cspace_bayes.simulate import floor_wall_task
+    >>> prior_attrs(floor_wall_task())["prior"][:60]
+    'c, d ~ N(0, L^2) per vertex and b ~ N(0, L^2) per edge, cent'
+    """
+    own = [f"{value:g} m for the {part}'s features" for part, value in task.part_length_scales]
+    parts = f" ({', '.join(own)})" if own else ""
+    return {
+        "prior": PRIOR.format(L=task.length_scale, parts=parts),
+        "length_scale": float(task.length_scale),
+        **{f"{part}_length_scale": float(value) for part, value in task.part_length_scales},
+    }
 
 
 def datatree(
@@ -39,8 +56,8 @@ def datatree(
     none; :mod:`cspace_bayes.sampling`), whose sampler statistics are the
     ``loose_*`` variables of ``sample_stats``, and ``main_constraints`` the
     constraints that move with a feature of the main block (all of them without a
-    loose block; ``None`` for ``loose[2]`` means all). The attributes ``prior`` and
-    ``length_scale`` state the priors (:data:`PRIOR`).
+    loose block; ``None`` for ``loose[2]`` means all). The attributes ``prior``,
+    ``length_scale`` and any ``<part>_length_scale`` state the priors (:func:`prior_attrs`).
 
     With ``noise`` (the ``noise_scales.csv`` table of a fit with inferred noise
     scales, :func:`~cspace_bayes.sample_results.noise_table`), the group
@@ -79,8 +96,7 @@ def datatree(
                 "sharing": sharing,
                 "seed": seed,
                 "task": problem.task.name,
-                "prior": PRIOR.format(L=problem.task.length_scale),
-                "length_scale": float(problem.task.length_scale),
+                **prior_attrs(problem.task),
                 **(
                     {
                         "loose_features": ", ".join(loose[0]),

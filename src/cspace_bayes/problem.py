@@ -16,10 +16,18 @@ from cspace_bayes.data import Demonstrations
 from cspace_bayes.errors import InputError
 from cspace_bayes.likelihood import Group, Layout, arrange
 from cspace_bayes.models import PARAMETER_NAMES, ConstraintModel, Feature
+from cspace_bayes.posterior import prior_scales
 from cspace_bayes.robust import Robust, alternative_labels, robust_samples
 from cspace_bayes.task import Task
 
-__all__ = ["Problem", "StateSamples", "alternatives", "build_problem", "make_layout"]
+__all__ = [
+    "Problem",
+    "StateSamples",
+    "alternatives",
+    "build_problem",
+    "make_layout",
+    "prior_length_scale",
+]
 
 
 @dataclass(frozen=True)
@@ -157,6 +165,16 @@ def alternatives(problem: Problem) -> list[list]:
         [None if a == "" else constraints_of.get(a, ()) for a in labels[s.samples]]
         for s in problem.states
     ]
+
+
+def prior_length_scale(task: Task, layout: Layout):
+    """The prior's length scale for ``layout``, as the functions of
+    :mod:`cspace_bayes.posterior` take it: the task's one ``length_scale``, or where the
+    task gives a part its own (``[prior] body_length_scale``, ...), one per length
+    parameter (:func:`~cspace_bayes.posterior.prior_scales`)."""
+    if not task.part_length_scales:
+        return task.length_scale
+    return prior_scales(layout, task.prior_scale)
 
 
 def make_layout(

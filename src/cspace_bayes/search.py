@@ -12,30 +12,37 @@ import numpy as np
 from cspace_bayes.dependence import Dependence, dependence, dependent_text, weaker_features
 from cspace_bayes.likelihood import Layout
 from cspace_bayes.misfit import MISFIT_P, StateFit, private_features, state_fit, unexplained
-from cspace_bayes.posterior import Mode, find_mode, log_posterior
+from cspace_bayes.posterior import Mode, find_mode, length_scales, log_posterior
 
 __all__ = ["RESTART_ANGLES", "RESTART_LENGTHS", "search_mode"]
 
 #: The grids over which :func:`search_mode` restarts a misfit feature: lengths over
-#: ±2 prior scales in steps of a tenth, normal angles every 5°.
+#: ±2 prior scales (the feature's part's) in steps of a tenth, normal angles every 5°.
 RESTART_LENGTHS = np.linspace(-2.0, 2.0, 41)
 RESTART_ANGLES = np.radians(np.arange(-180, 180, 5))
 
 
 @functools.partial(jax.jit, static_argnums=2)
-def _objectives(candidates, layout: Layout, length_scale: float):
+def _objectives(candidates, layout: Layout, length_scale):
     """The negative log posterior of each row of ``candidates``, 64 rows at a time."""
     return jax.lax.map(lambda x: -log_posterior(layout, x, length_scale), candidates, batch_size=64)
 
 
-def _grid_restart(layout: Layout, flat, vertices, edges, length_scale: float) -> np.ndarray:
+def _grid_restart(layout: Layout, flat, vertices, edges, length_scale) -> np.ndarray:
     """``flat`` with each listed vertex's (c, d), then each edge's (b, α), moved to the
     best point of a grid (the rest held): see :data:`RESTART_LENGTHS`."""
     x = np.array(flat, dtype=np.float64)
     nv = len(layout.vertices)
-    lengths = RESTART_LENGTHS * length_scale
-    slots = [(2 * v, np.meshgrid(lengths, lengths, indexing="ij")) for v in vertices]
-    slots += [(2 * nv + 2 * e, np.meshgrid(lengths, RESTART_ANGLES, indexing="ij")) for e in edges]
+    scale = length_scales(layout, length_scale)  # c, d per vertex, then b per edge
+
+    def grid(k):
+        return RESTART_LENGTHS * scale[k]
+
+    slots = [(2 * v, np.meshgrid(grid(2 * v), grid(2 * v), indexing="ij")) for v in vertices]
+    slots += [
+        (2 * nv + 2 * e, np.meshgrid(grid(2 * nv + e), RESTART_ANGLES, indexing="ij"))
+        for e in edges
+    ]
     for first, (u, w) in slots:
         candidates = np.tile(x, (u.size, 1))
         candidates[:, first], candidates[:, first + 1] = u.ravel(), w.ravel()
@@ -45,7 +52,7 @@ def _grid_restart(layout: Layout, flat, vertices, edges, length_scale: float) ->
     return x
 
 
-def search_mode(layout: Layout, start, length_scale: float) -> tuple[Mode, StateFit, Dependence]:
+def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, Dependence]:
     """The posterior mode from ``start``, searched again where it leaves a state misfit
     or two constraints of a state one surface.
 

@@ -650,7 +650,7 @@ def truth_with_kcr(sim: SimulatedTask) -> pd.DataFrame:
     from cspace_bayes.data import demonstrations_from_frame
     from cspace_bayes.kcr import kcr_bound
     from cspace_bayes.posterior import initial_flat
-    from cspace_bayes.problem import build_problem, make_layout
+    from cspace_bayes.problem import build_problem, make_layout, prior_length_scale
 
     frame = sim.demonstrations.copy()
     frame[list(COORDINATE_NAMES)] = sim.true_q
@@ -658,7 +658,7 @@ def truth_with_kcr(sim: SimulatedTask) -> pd.DataFrame:
     names = list(problem.constraints)
     truth = sim.truth.set_index("constraint")
     layout = make_layout(problem, "joint")
-    length = sim.task.length_scale
+    length = prior_length_scale(sim.task, layout)
     start = initial_flat(layout, truth.loc[names, list(PARAMETER_NAMES)].to_numpy(), length)
     bound = kcr_bound(layout, start, length)
     kcr = pd.DataFrame(

@@ -24,6 +24,9 @@ __all__ = ["Constraint", "Feature", "Task", "load_task", "task_to_toml"]
 #: Default prior length scale (metres) when ``[prior] length_scale`` is absent.
 DEFAULT_LENGTH_SCALE = 1.0
 
+#: The parts whose features may take a length scale of their own, ``[prior] <part>_length_scale``.
+PARTS = ("body", "head", "environment")
+
 
 class Constraint(NamedTuple):
     """One contact constraint of the task: a model applied to one vertex and one edge."""
@@ -58,6 +61,10 @@ class Task:
     length_scale : float
         The task's length scale (metres) for weakly informative priors,
         ``[prior] length_scale``, default :data:`DEFAULT_LENGTH_SCALE`.
+    part_length_scales : tuple of (str, float)
+        Parts whose features take their own length scale instead,
+        ``[prior] body_length_scale`` (and ``head_``, ``environment_``); see
+        :meth:`prior_scale`.
     robust : bool
         ``[likelihood] robust``: whether a sample may be explained by the state across
         its nearest transition or be a glitch (:mod:`cspace_bayes.robust`); default false.
@@ -76,6 +83,7 @@ class Task:
     constraints: dict[str, Constraint]
     states: dict[str, tuple[str, ...]]
     length_scale: float = DEFAULT_LENGTH_SCALE
+    part_length_scales: tuple[tuple[str, float], ...] = ()
     robust: bool = False
     noise_scales: str = "fixed"
     source: str = field(default="<task>", compare=False)
@@ -93,6 +101,26 @@ class Task:
         1 keeps the noise metric regular.
         """
         return np.where(np.isnan(self.noise_sd), 1.0, self.noise_sd)
+
+    def prior_scale(self, part: str) -> float:
+        """The prior length scale (metres) of a part's features: its own if the task gives
+        one, else :attr:`length_scale`.
+
+        >>> Task("t", "rad", np.ones(4), 0.002, 0.0175, {}, {}, 1.0, (("body", 0.2),)
+        ...      ).prior_scale("body")
+        0.2
+        """
+        return dict(self.part_length_scales).get(part, self.length_scale)
+
+    def prior_scales(self, constraint_names) -> np.ndarray:
+        """The prior length scales of each named constraint's ``(b, c, d)``, shape (m, 3):
+        b's from its edge's part, c's and d's from its vertex's (:meth:`prior_scale`)."""
+        rows = []
+        for name in constraint_names:
+            c = self.constraints[name]
+            vertex = self.prior_scale(c.vertex.part)
+            rows.append([self.prior_scale(c.edge.part), vertex, vertex])
+        return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
     def uses_head(self, constraint_names) -> bool:
         """Whether any of the named constraints depends on ``delta``."""
@@ -265,11 +293,7 @@ def task_from_dict(raw: dict, source: str = "<task>") -> Task:
     constraints = _parse_constraints(_table(raw, "constraints", source), source)
     states = _parse_states(_table(raw, "states", source), constraints, source)
 
-    length_scale = DEFAULT_LENGTH_SCALE
-    if "prior" in raw:
-        prior = _table(raw, "prior", source)
-        if "length_scale" in prior:
-            length_scale = _positive_number(prior, "length_scale", source, "prior")
+    length_scale, part_length_scales = _parse_prior(raw, source)
 
     robust, noise_scales = _parse_likelihood(raw, source)
 
@@ -290,10 +314,36 @@ def task_from_dict(raw: dict, source: str = "<task>") -> Task:
         constraints=constraints,
         states=states,
         length_scale=length_scale,
+        part_length_scales=part_length_scales,
         robust=robust,
         noise_scales=noise_scales,
         source=source,
     )
+
+
+def _parse_prior(raw, source):
+    """``[prior]``: ``length_scale`` and any ``<part>_length_scale`` (all optional)."""
+    if "prior" not in raw:
+        return DEFAULT_LENGTH_SCALE, ()
+    prior = _table(raw, "prior", source)
+    keys = ("length_scale", *(f"{part}_length_scale" for part in PARTS))
+    for key in prior:
+        if key not in keys:
+            _fail(
+                source,
+                f"prior.{key}",
+                f"unknown key{_suggest(key, keys)}",
+                f"use {', '.join(keys)} (metres)",
+            )
+    length_scale = DEFAULT_LENGTH_SCALE
+    if "length_scale" in prior:
+        length_scale = _positive_number(prior, "length_scale", source, "prior")
+    parts = tuple(
+        (part, _positive_number(prior, f"{part}_length_scale", source, "prior"))
+        for part in PARTS
+        if f"{part}_length_scale" in prior
+    )
+    return length_scale, parts
 
 
 #: The keys of ``[likelihood]`` and what each may be.
@@ -349,6 +399,7 @@ def task_to_toml(task: Task) -> str:
         "",
         "[prior]",
         f"length_scale = {task.length_scale!r}",
+        *(f"{part}_length_scale = {value!r}" for part, value in task.part_length_scales),
         "",
         "[constraints]",
     ]

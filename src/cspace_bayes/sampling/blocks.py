@@ -30,7 +30,7 @@ __all__ = ["LOOSE_RATIO", "loose_features", "profile_ratios", "split_blocks"]
 LOOSE_RATIO = 100.0
 
 
-def profile_ratios(layout: Layout, coords: Coordinates, length_scale: float) -> np.ndarray:
+def profile_ratios(layout: Layout, coords: Coordinates, length_scale) -> np.ndarray:
     r"""How far from Gaussian the posterior is along each feature, (features,).
 
     For each feature (a vertex's (c, d), an edge's (b, w)) and each principal direction
@@ -59,7 +59,7 @@ def profile_ratios(layout: Layout, coords: Coordinates, length_scale: float) -> 
     return (fall / 0.5).reshape(-1, 4).max(axis=1)
 
 
-def loose_features(layout: Layout, coords: Coordinates, length_scale: float) -> tuple[int, ...]:
+def loose_features(layout: Layout, coords: Coordinates, length_scale) -> tuple[int, ...]:
     """Features whose :func:`profile_ratios` exceed :data:`LOOSE_RATIO`.
 
     Indices into ``vertices + edges`` of the layout (vertices first). :func:`run_nuts`

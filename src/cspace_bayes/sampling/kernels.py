@@ -67,7 +67,7 @@ def blocked_log_density(layouts, white: Whitening, zs, length_scale, conditional
 blocked_log_density_jit = jax.jit(blocked_log_density, static_argnums=(3, 4))
 
 
-def whitened_model(layouts: tuple, white: Whitening, length_scale: float, conditional=False):
+def whitened_model(layouts: tuple, white: Whitening, length_scale, conditional=False):
     r"""The posterior as a numpyro model in whitened coordinates, one site per block.
 
     Sites ``z`` (and ``z_loose`` with two blocks) have an improper flat base measure;

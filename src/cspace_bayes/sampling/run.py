@@ -64,7 +64,7 @@ def _draw_params(zs, white: Whitening, layout: Layout):
 def run_nuts(
     layout: Layout,
     mode: Mode,
-    length_scale: float,
+    length_scale,
     *,
     seed: int,
     chains: int,

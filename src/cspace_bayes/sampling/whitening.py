@@ -15,24 +15,30 @@ from cspace_bayes.sampling.coordinates import Coordinates, Frame
 __all__ = ["Whitening", "covariance", "inverse_root", "whitening", "y_from_z"]
 
 
-def inverse_root(hessian, length_scale: float) -> np.ndarray:
+def _floor(length_scale) -> float:
+    """1 / L² of the largest of the prior's length scales (one, or one per length)."""
+    return 1.0 / float(np.max(length_scale)) ** 2
+
+
+def inverse_root(hessian, length_scale) -> np.ndarray:
     r"""A square root :math:`M` of the inverse of a Hessian, :math:`M M^\top = H^{-1}`.
 
     From :func:`cspace_bayes.posterior.saddle_free`: each curvature taken as its
     absolute value (a point short of the mode can hold a direction of negative
-    curvature) and floored at the prior's 1/L², which bounds every length. No
+    curvature) and floored at the prior's least precision 1/L² (the largest L where
+    the parts' differ), which bounds every length. No
     Cholesky factorisation: where curvatures span many orders of magnitude (1 to 5e17
     at a stop where two surfaces had become one) the inverse is not numerically
     positive definite, while its eigenvector form is exact.
     """
-    values, vectors = saddle_free(hessian, 1.0 / length_scale**2)
+    values, vectors = saddle_free(hessian, _floor(length_scale))
     return vectors / np.sqrt(values)
 
 
-def covariance(hessian, length_scale: float) -> np.ndarray:
+def covariance(hessian, length_scale) -> np.ndarray:
     """The inverse of a Hessian, as :func:`inverse_root` treats it
     (:func:`cspace_bayes.posterior.covariance` with the prior's floor)."""
-    return posterior_covariance(hessian, 1.0 / length_scale**2)
+    return posterior_covariance(hessian, _floor(length_scale))
 
 
 class Whitening(NamedTuple):
@@ -50,7 +56,7 @@ class Whitening(NamedTuple):
     chols: tuple
 
 
-def whitening(coords: Coordinates, blocks, length_scale: float) -> Whitening:
+def whitening(coords: Coordinates, blocks, length_scale) -> Whitening:
     """The whitening of ``coords`` for the given ``blocks`` (index arrays into y)."""
     chols = []
     for index in blocks:
