@@ -299,3 +299,46 @@ def test_an_interrupted_command_says_so_without_a_traceback(monkeypatch, capsys,
     assert capsys.readouterr().err == (
         "interrupted (calibrate keeps the scenes finished: rerun it to resume)\n"
     )
+
+
+def test_a_calibration_may_set_the_priors_length_scale(monkeypatch):
+    """--length-scale L: every scene is fitted, and its KCR bound taken, with prior scale L
+    (a prior sensitivity run); the settings say so, and without it they are as before."""
+    import importlib
+
+    import cspace_bayes.catalogue
+    import cspace_bayes.fitting
+    from cspace_bayes import calibration
+
+    # The module (the package's name ``simulate`` is the function).
+    simulate_module = importlib.import_module("cspace_bayes.simulate")
+
+    seen = []
+
+    def bound(sim):
+        seen.append(("kcr", sim.task.length_scale))
+        return sim.truth
+
+    def no_fit(problem, *_, **__):
+        seen.append(("fit", problem.task.length_scale))
+        raise RuntimeError("stopped here")
+
+    scene = simulate_floor_wall(0)  # a stand-in for the catalogue's scene, made in 1 s
+    monkeypatch.setattr(cspace_bayes.catalogue, "simulate_random", lambda *_: scene)
+    monkeypatch.setattr(simulate_module, "truth_with_kcr", bound)
+    monkeypatch.setattr(cspace_bayes.fitting, "fit", no_fit)
+    _, row = calibration.calibrate_scene(3, "map", 1, None, length_scale=0.25)
+    assert seen == [("kcr", 0.25), ("fit", 0.25)] and row["error"] == "RuntimeError: stopped here"
+    calibration.calibrate_scene(3, "map", 1)
+    assert seen[2:] == [("kcr", 1.0), ("fit", 1.0)]
+    assert "length_scale = 0.25\n" in calibration._settings_text("map", 1, None, 0.25)
+    assert "length_scale" not in calibration._settings_text("map", 1, None)
+
+
+def test_calibrate_refuses_a_length_scale_that_is_not_positive(tmp_path, capsys):
+    args = ["calibrate", "--scenes", "1", "--length-scale", "0", "--out", str(tmp_path / "c")]
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    assert "--length-scale: 0 is not positive" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()

@@ -21,6 +21,7 @@ the printed table and ``calibration.png``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import sys
@@ -153,7 +154,9 @@ def calibration_rows(result, truth: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(CALIBRATION_COLUMNS[1:]))
 
 
-def calibrate_scene(seed: int, method: str = "map", constraints=None, options=None):
+def calibrate_scene(
+    seed: int, method: str = "map", constraints=None, options=None, length_scale=None
+):
     """Simulate the catalogue's scene ``seed``, fit it, and compare with the truth.
 
     Runs in a Dask worker (or anywhere). Never raises for a failed simulation or
@@ -170,6 +173,9 @@ def calibrate_scene(seed: int, method: str = "map", constraints=None, options=No
         Passed to :func:`~cspace_bayes.catalogue.simulate_random`.
     options : dict, optional
         Further keyword arguments of :func:`cspace_bayes.fit` (chains, draws, ...).
+    length_scale : float, optional
+        The prior's length scale for every part (metres), in place of the scene task's;
+        the KCR bound of ``truth`` takes the same prior.
 
     Returns
     -------
@@ -192,6 +198,8 @@ def calibrate_scene(seed: int, method: str = "map", constraints=None, options=No
     rows = pd.DataFrame(columns=list(CALIBRATION_COLUMNS))
     try:
         sim = simulate_random(seed, constraints)
+        if length_scale is not None:
+            sim = sim._replace(task=dataclasses.replace(sim.task, length_scale=length_scale))
         truth = truth_with_kcr(sim)
         problem = build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
         start = time.perf_counter()
@@ -305,8 +313,10 @@ def _write_csv(table: pd.DataFrame, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _settings_text(method, constraints, options) -> str:
+def _settings_text(method, constraints, options, length_scale=None) -> str:
     lines = [f'method = "{method}"', f"constraints = {constraints if constraints else 0}"]
+    if length_scale is not None:  # written only when given: older folders still resume
+        lines.append(f"length_scale = {float(length_scale)!r}")
     lines += [f"{key} = {value!r}" for key, value in sorted((options or {}).items())]
     return "# the settings of this calibration; a rerun with the same ones resumes it\n" + (
         "\n".join(lines) + "\n"
@@ -410,6 +420,7 @@ def run_calibration(
     scheduler: str | None = None,
     workers: int = 2,
     constraints: int | None = None,
+    length_scale: float | None = None,
     options: dict | None = None,
     force: bool = False,
 ):
@@ -417,6 +428,7 @@ def run_calibration(
     on Dask workers, and write ``calibration.csv``, ``scenes.csv`` and
     ``calibration.png`` into the folder ``out``.
 
+    ``length_scale`` replaces the scenes' prior length scale (:func:`calibrate_scene`).
     Each finished scene is kept in ``out/scenes/`` as it arrives; a rerun with the same
     ``out`` and settings fits only the scenes not yet there (failed ones included:
     delete their two files to fit them again).
@@ -432,7 +444,7 @@ def run_calibration(
         raise InputError(f"method {method!r} is not one of {', '.join(_METHODS)}")
     out = Path(out)
     seeds = list(range(first_seed, first_seed + scenes))
-    settings = _settings_text(method, constraints, options)
+    settings = _settings_text(method, constraints, options, length_scale)
     resume = _resumable(out, settings, force)
     saved = {seed: _load(out, seed) if resume else None for seed in seeds}
     todo = [seed for seed in seeds if saved[seed] is None]
@@ -455,6 +467,7 @@ def run_calibration(
                     method,
                     constraints,
                     options,
+                    length_scale,
                     key=f"scene-{seed}",
                     pure=False,
                 ): seed

@@ -167,6 +167,12 @@ def _parser() -> argparse.ArgumentParser:
         type=_constraint_count,
         help="constraints per scene (1-12; drawn from 4-12 if not given)",
     )
+    cal.add_argument(
+        "--length-scale",
+        type=_positive_float,
+        help="the prior's length scale L for every part (metres; default: the scenes' own, "
+        "1 m): calibrations at several show the results' sensitivity to the prior",
+    )
     cal.add_argument("--chains", type=_positive_int, default=4, help="nuts: chains per fit")
     cal.add_argument("--draws", type=_positive_int, default=1000, help="nuts: draws per chain")
     cal.add_argument(
@@ -353,6 +359,7 @@ def _calibrate(args) -> int:
         scheduler=args.scheduler,
         workers=args.workers,
         constraints=args.constraints,
+        length_scale=args.length_scale,
         options=_nuts_options(args),
         force=args.force,
     )
