@@ -117,11 +117,16 @@ def load_truth(path, constraints) -> pd.DataFrame:
 
 
 def _png(fig) -> str:
-    """The figure as an ``<img>`` with an embedded PNG; closes the figure (pyplot's too)."""
+    """The figure as an ``<img>`` with an embedded PNG; closes the figure (pyplot's too).
+
+    A figure with a layout engine is laid out as it is drawn, once; any other is cropped
+    to what it draws (``bbox_inches="tight"``, which draws it twice).
+    """
     import matplotlib.pyplot as plt
 
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=90, bbox_inches="tight")
+    crop = None if fig.get_layout_engine() is not None else "tight"
+    fig.savefig(buffer, format="png", dpi=90, bbox_inches=crop)
     plt.close(fig)
     data = base64.b64encode(buffer.getvalue()).decode("ascii")
     return f'<img alt="figure" src="data:image/png;base64,{data}">'
@@ -188,7 +193,7 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None, 
     scale = problem.noise_sd
     centre = q[np.argmin((((q - q.mean(axis=0)) / scale) ** 2).sum(axis=1))]
     shown = np.random.default_rng(0).permutation(len(q))[:SCATTER_POINTS]
-    fig = Figure(figsize=(3.2 * len(used), 2.6))
+    fig = Figure(figsize=(3.2 * len(used), 2.6), layout="tight")
     axes = fig.subplots(1, len(used), sharey=True)
     for ax, j in zip(np.atleast_1d(axes), used, strict=True):
         name = VARIABLES[j]
@@ -241,7 +246,6 @@ def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None, 
     np.atleast_1d(axes)[0].set_ylabel("φ (mm)")
     np.atleast_1d(axes)[0].legend(fontsize=7, loc="best")
     fig.suptitle(f"{problem.constraints[m]}: data on the estimated C-surface", fontsize=10)
-    fig.tight_layout()
     return fig
 
 
