@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from cspace_bayes.data import Demonstrations
+from cspace_bayes.mechanism import motion_determines, typical_configuration
 from cspace_bayes.task import Task
 
 __all__ = ["NOISE_RATIO", "noise_from_data", "validate"]
@@ -64,8 +65,9 @@ def validate(task: Task, demos: Demonstrations) -> list[str]:
     that look like millimetres, a noise sd larger than the data's whole spread or far
     from the noise seen in the data (:func:`noise_from_data`, a factor
     :data:`NOISE_RATIO`), constraints that no state uses or that have no samples,
-    constraints only ever held together with other contacts (which may form a mechanism
-    that no motion within the states resolves), and constraints never approached from
+    constraints only ever held together with other contacts that form a mechanism, so
+    that no motion within those states determines them
+    (:func:`~cspace_bayes.mechanism.motion_determines`), and constraints never approached from
     outside their contact (no samples before it, so the normal's sign cannot follow the
     approach rule).
 
@@ -152,15 +154,18 @@ def validate(task: Task, demos: Demonstrations) -> list[str]:
                 )
             continue
         held = [s for s in labels if s in present]
-        if all(len(task.states[s]) > 1 for s in held):
+        if all(len(task.states[s]) > 1 for s in held) and not any(
+            motion_determines(task, name, s, typical_configuration(demos.q[states == s]))
+            for s in held
+        ):
             withs = "; ".join(
                 f"state {s} with {', '.join(n for n in task.states[s] if n != name)}" for s in held
             )
             findings.append(
-                f"constraint {name} is only ever held together with other contacts ({withs}): "
-                "where they form a mechanism (as a block's two corners on a floor and a wall "
-                f"do), no motion within those states determines it; demonstrate {name} "
-                "alone too, in a state of its own"
+                f"constraint {name} is only ever held together with other contacts ({withs}), "
+                "and they form a mechanism (as a block's two corners on a floor and a wall "
+                "do; checked at random geometry): no motion within those states determines "
+                f"it; demonstrate {name} alone too, in a state of its own"
             )
         onsets = active[1:] & ~active[:-1] & same_demo
         if not onsets.any():
