@@ -12,8 +12,8 @@ is checked at random geometry, with no fit:
    parameter space, until every contact of the state holds at :math:`q_0`;
 2. :data:`SAMPLES` configurations near :math:`q_0` are carried onto the state's
    C-surfaces (:func:`~cspace_bayes.projection.project`): a rich motion within it;
-3. the Fisher information of those samples (:func:`~cspace_bayes.kcr.fisher_information`,
-   no prior) is restricted to the parameters of the state's features that no other
+3. the first-order information of those samples (that of :mod:`cspace_bayes.kcr`, no
+   prior) is restricted to the parameters of the state's features that no other
    state can fix (features of a constraint held in a state without the one checked
    count as fixed), and scaled to a unit diagonal.
 
@@ -36,7 +36,6 @@ import numpy as np
 import pandas as pd
 
 from cspace_bayes.data import demonstrations_from_frame
-from cspace_bayes.kcr import fisher_information
 from cspace_bayes.likelihood import constraint_params
 from cspace_bayes.models import get_model
 from cspace_bayes.projection import project
@@ -81,7 +80,7 @@ def _layout(task: Task, state: str, q: np.ndarray):
         columns["delta"] = np.abs(q[:, 3])
     frame = pd.DataFrame({"demo": "D", "t": np.arange(len(q)) / 120.0, "state": state, **columns})
     problem = build_problem(task, demonstrations_from_frame(frame, task, "<random geometry>"))
-    return problem, make_layout(problem)
+    return problem, make_layout(problem, fast=False)  # (no moments: only its structure)
 
 
 @functools.cache
@@ -108,6 +107,27 @@ def _placer(held: tuple):
         return project(at_q0, flat, jnp.eye(len(flat)), None, 50)
 
     return jax.jit(place)
+
+
+@functools.cache
+def _information(held: tuple):
+    r"""A compiled ``(layout, flat, q, noise_var) -> I``: the first-order information
+    :math:`\sum_i J_i^\top (G_i \Sigma G_i^\top)^{-1} J_i` of samples ``q`` on the held
+    contacts (:math:`J_i = \partial\phi/\partial\text{flat}`,
+    :math:`G_i = \partial\phi/\partial q`), as :mod:`cspace_bayes.kcr`'s without a prior."""
+    residual = _state_residual(held)
+
+    def information(layout, flat, q, noise_var):
+        def phi(x, qi):
+            return residual(qi, constraint_params(layout, x))
+
+        def one(qi):
+            jac, grad = jax.jacfwd(phi, (0, 1))(flat, qi)
+            return jac.T @ jnp.linalg.solve(grad @ jnp.diag(noise_var) @ grad.T, jac)
+
+        return jax.vmap(one)(q).sum(axis=0)
+
+    return jax.jit(information)
 
 
 @functools.cache
@@ -191,10 +211,10 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
         q = _motion(task, held, params, q0, rng)
         if q is None:
             continue
-        _, moved = _layout(task, state, q)
-        info = fisher_information(moved, np.asarray(flat), 1e12)  # prior precision 1e-24
+        noise_var = jnp.asarray(task.metric_noise_sd**2)
+        info = np.asarray(_information(held)(layout, flat, jnp.asarray(q), noise_var))
         slots = {}
-        for j, f in enumerate((*moved.vertices, *moved.edges)):
+        for j, f in enumerate((*layout.vertices, *layout.edges)):
             slots[f.name.split(":")[-1], f.kind] = (2 * j, 2 * j + 1)
         columns, mine = [], []
         for feature in free:
