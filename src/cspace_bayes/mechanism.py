@@ -176,7 +176,8 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
     -------
     bool
         False when, at every random geometry tried, the state's contacts leave a
-        direction of the constraint's own features free (a mechanism).
+        direction of the constraint's own features free (a mechanism); True otherwise,
+        also where no geometry could be placed in contact or moved (nothing is claimed).
     """
     q0 = np.asarray(q0, dtype=np.float64)
     rng = np.random.default_rng(seed)
@@ -193,13 +194,14 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
         for name in task.states[state]
         for feature in (task.constraints[name].vertex, task.constraints[name].edge)
     }
-    free = [f for f in in_state if f not in fixed]
+    free = sorted(f for f in in_state if f not in fixed)
     if not own & set(free):
         return True  # every feature of the constraint is fixed elsewhere
     problem, layout = _layout(task, state, np.tile(q0, (SAMPLES, 1)))
     held = _held(task, state, problem)
     place = _placer(held)
     nv = len(layout.vertices)
+    tested = 0
     for _ in range(TRIALS):
         # Random features (lengths N(0, (0.3 L)²), angles uniform), then in contact at q0.
         flat = rng.normal(size=layout.size) * 0.3 * task.length_scale
@@ -228,4 +230,5 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
         null = vectors[:, values < RANK_TOLERANCE * values.max()]
         if not np.any(np.linalg.norm(null[np.array(mine)], axis=0) > _SHARE):
             return True
-    return False
+        tested += 1
+    return tested == 0  # no geometry could be tested: no mechanism is claimed
