@@ -23,8 +23,10 @@ normal direction are all under the tolerances. The prediction is for ρ alone, s
 no demonstrated state holds ρ alone, the advice is a new contact state: ρ with the
 other contacts of its smallest state broken. Held together, as in a trammel, contacts
 can form a mechanism that leaves ρ undetermined whatever the motion within the state;
-the advice says whether they do (:func:`cspace_bayes.mechanism.motion_determines`, at
-random geometry), but where they do not, a motion within the state is not proposed.
+:func:`cspace_bayes.validation.validate` says where they do
+(:func:`cspace_bayes.mechanism.motion_determines`, at random geometry), and where they
+do not, a motion within the state is not proposed (the advice runs in every fit, the
+check takes seconds).
 When none is, the advice says so and names the constraints that share a feature with
 ρ, whose demonstration would pin what motion on ρ alone cannot.
 """
@@ -142,30 +144,19 @@ def _fmt(task, j, value):
 def _where(problem, m):
     """Where to demonstrate: the state where constraint m alone holds; where no state
     does, a new one: m with the other contacts of its smallest state broken (the
-    prediction is for m alone; :func:`~cspace_bayes.mechanism.motion_determines` says
-    whether, held together with them, as in a trammel, the contacts leave m undetermined
-    whatever the motion)."""
+    prediction is for m alone, and held together with them, as in a trammel, the
+    contacts can leave m undetermined whatever the motion)."""
     name = problem.constraints[m]
     alone = [s for s in problem.states if s.constraints == (m,)]
     if alone:
         return f"with only {name} in contact (state {alone[0].label})"
-    from cspace_bayes.mechanism import motion_determines, typical_configuration
-
     states = [s for s in problem.states if m in s.constraints]
     fewest = min(states, key=lambda s: (len(s.constraints), -len(s.samples)))
     others = ", ".join(problem.constraints[k] for k in fewest.constraints if k != m)
-    start = f"with only {name} in contact, a new contact state: {name} with {others} broken"
-    q0 = typical_configuration(problem.q[fewest.samples])
-    if motion_determines(problem.task, name, fewest.label, q0):
-        return (
-            f"{start} (no state so far holds {name} alone; a motion within state "
-            f"{fewest.label}, held with {others}, may determine it too, but the prediction "
-            f"here is for {name} alone)"
-        )
     return (
-        f"{start} (no state so far holds {name} alone, and held with {others}, as in state "
-        f"{fewest.label}, the contacts form a mechanism: no motion within that state "
-        "determines it)"
+        f"with only {name} in contact, a new contact state: {name} with {others} broken (no "
+        f"state so far holds {name} alone, and held with {others}, as in state "
+        f"{fewest.label}, the contacts together can leave it undetermined whatever the motion)"
     )
 
 
