@@ -83,6 +83,14 @@ def test_a_constraint_only_held_with_another_is_named(sim):
     """The trammel case: b-8's samples all labelled with b-10 too (state 28)."""
     frame = sim.demonstrations.assign(state=sim.demonstrations.state.replace({"9": "28"}))
     found = [f for f in findings(sim.task, frame) if "only ever held together" in f]
+    assert found == [
+        "constraint b-8 is only ever held together with other contacts (state 28 with b-10): "
+        "where they form a mechanism (as a block's two corners on a floor and a wall do), no "
+        "motion within those states determines it; demonstrate b-8 alone too, in a state of "
+        "its own"
+    ]
+    demos = demonstrations_from_frame(frame, sim.task)
+    found = [f for f in validate(sim.task, demos, mechanisms=True) if "only ever held" in f]
     # Vertex b on the floor and the wall at once sits in their corner: the block can only
     # turn about it, which leaves the wall's angle free.
     assert found == [

@@ -329,7 +329,7 @@ def _validate(args) -> int:
     task = load_task(args.task)
     demos = load_demonstrations(args.data, task)
     problem = build_problem(task, demos)  # every check that fit makes before fitting
-    findings = _print_findings(task, demos)
+    findings = _print_findings(task, demos, mechanisms=True)
     print(
         f"{args.task} and {args.data}: {len(demos)} samples in {len(set(demos.demo))} "
         f"demonstrations, {len(problem.constraints)} constraints with data; "
@@ -338,11 +338,11 @@ def _validate(args) -> int:
     return 0
 
 
-def _print_findings(task, demos) -> int:
+def _print_findings(task, demos, mechanisms=False) -> int:
     """Print :func:`cspace_bayes.validation.validate`'s findings as warnings; their count."""
     from cspace_bayes.validation import validate
 
-    findings = validate(task, demos)
+    findings = validate(task, demos, mechanisms=mechanisms)
     for finding in findings:
         print(f"warning: {demos.source}: {finding}", file=sys.stderr)
     return len(findings)

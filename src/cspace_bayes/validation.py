@@ -58,16 +58,17 @@ def noise_from_data(demos: Demonstrations) -> np.ndarray:
     return sd
 
 
-def validate(task: Task, demos: Demonstrations) -> list[str]:
+def validate(task: Task, demos: Demonstrations, *, mechanisms: bool = False) -> list[str]:
     """Findings that the task or the data may be mistaken, as sentences (none: empty).
 
     Checked: angles that look like degrees read as radians (or the reverse), positions
     that look like millimetres, a noise sd larger than the data's whole spread or far
     from the noise seen in the data (:func:`noise_from_data`, a factor
     :data:`NOISE_RATIO`), constraints that no state uses or that have no samples,
-    constraints only ever held together with other contacts that form a mechanism, so
-    that no motion within those states determines them
-    (:func:`~cspace_bayes.mechanism.motion_determines`), and constraints never approached from
+    constraints only ever held together with other contacts (with ``mechanisms``, only
+    where they form a mechanism, so that no motion within those states determines them:
+    :func:`~cspace_bayes.mechanism.motion_determines`, a few seconds per state; the
+    ``validate`` command checks it, ``fit`` does not), and constraints never approached from
     outside their contact (no samples before it, so the normal's sign cannot follow the
     approach rule).
 
@@ -154,19 +155,27 @@ def validate(task: Task, demos: Demonstrations) -> list[str]:
                 )
             continue
         held = [s for s in labels if s in present]
-        if all(len(task.states[s]) > 1 for s in held) and not any(
-            motion_determines(task, name, s, typical_configuration(demos.q[states == s]))
-            for s in held
-        ):
+        if all(len(task.states[s]) > 1 for s in held):
             withs = "; ".join(
                 f"state {s} with {', '.join(n for n in task.states[s] if n != name)}" for s in held
             )
-            findings.append(
-                f"constraint {name} is only ever held together with other contacts ({withs}), "
-                "and they form a mechanism (as a block's two corners on a floor and a wall "
-                "do; checked at random geometry): no motion within those states determines "
-                f"it; demonstrate {name} alone too, in a state of its own"
-            )
+            if not mechanisms:
+                findings.append(
+                    f"constraint {name} is only ever held together with other contacts "
+                    f"({withs}): where they form a mechanism (as a block's two corners on a "
+                    "floor and a wall do), no motion within those states determines it; "
+                    f"demonstrate {name} alone too, in a state of its own"
+                )
+            elif not any(
+                motion_determines(task, name, s, typical_configuration(demos.q[states == s]))
+                for s in held
+            ):
+                findings.append(
+                    f"constraint {name} is only ever held together with other contacts "
+                    f"({withs}), and they form a mechanism (as a block's two corners on a floor "
+                    "and a wall do; checked at random geometry): no motion within those states "
+                    f"determines it; demonstrate {name} alone too, in a state of its own"
+                )
         onsets = active[1:] & ~active[:-1] & same_demo
         if not onsets.any():
             findings.append(
