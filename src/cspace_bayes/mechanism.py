@@ -207,7 +207,7 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
         flat = rng.normal(size=layout.size) * 0.3 * task.length_scale
         flat[2 * nv + 1 :: 2] = rng.uniform(-np.pi, np.pi, len(layout.edges))
         flat, miss = place(layout, jnp.asarray(flat), jnp.asarray(q0))
-        if np.abs(np.asarray(miss)).max() > 1e-10:
+        if not np.abs(np.asarray(miss)).max() <= 1e-10:  # (NaN too: not placed)
             continue
         params = np.asarray(constraint_params(layout, flat))
         q = _motion(task, held, params, q0, rng)
@@ -224,8 +224,8 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
             mine += [feature in own] * 2
         block = info[np.ix_(columns, columns)]
         scale = np.sqrt(np.diag(block))
-        if np.any(scale == 0):
-            continue  # a feature the motion does not touch: try another geometry
+        if not np.all(np.isfinite(block)) or np.any(scale == 0):
+            continue  # surfaces made one, or a feature the motion does not touch: try again
         values, vectors = np.linalg.eigh(block / np.outer(scale, scale))
         null = vectors[:, values < RANK_TOLERANCE * values.max()]
         if not np.any(np.linalg.norm(null[np.array(mine)], axis=0) > _SHARE):
