@@ -90,6 +90,38 @@ def test_at_the_stated_noise_the_scales_change_nothing(clean):
     np.testing.assert_allclose(terms, plain / 4, rtol=1e-10)
 
 
+def _custom_alternatives(layout):
+    """Alternatives of every kind, in turn: none, the other wall, both walls (sharing a
+    constraint with the label), free space."""
+    kinds = [None, (1,), (0, 1), ()]
+    return [[kinds[i % 4] for i in range(len(g.q))] for g in layout.groups]
+
+
+def test_the_fast_derivatives_are_those_of_the_likelihood(clean):
+    import jax
+
+    from cspace_bayes.likelihood import squared_distances
+    from cspace_bayes.robust import robust_derivatives, robust_samples
+
+    layout = make_layout(clean, robust=_spec(clean))
+    layout = layout.replace(robust_samples=robust_samples(layout, _custom_alternatives(layout)))
+    # a block for the samples without an alternative, one for those with
+    assert any(b.has_alternative for b in layout.robust_samples.blocks)
+    rng = np.random.default_rng(1)
+    x = np.r_[_truth_flat(layout), 0.1, -0.2, 0.05, np.log(0.05), np.log(0.02)]
+    x = jnp.asarray(x + 1e-3 * rng.standard_normal(x.shape))
+    gradient, hessian = robust_derivatives(layout, x)
+    expected = jax.jit(jax.grad(model_log_likelihood, argnums=1))(layout, x)
+    np.testing.assert_allclose(gradient, expected, rtol=1e-9, atol=1e-9 * abs(expected).max())
+    expected = jax.jit(jax.hessian(model_log_likelihood, argnums=1))(layout, x)
+    np.testing.assert_allclose(hessian, expected, rtol=1e-9, atol=1e-10 * abs(expected).max())
+    # the distances come back in the order of the groups, whatever the blocks
+    stated = x.at[6:9].set(0.0)  # the noise scales at 1
+    _, d2 = jax.jit(component_terms)(layout, stated)
+    plain = np.concatenate(squared_distances(make_layout(clean), stated[:6]))
+    np.testing.assert_allclose(d2, plain, rtol=1e-10)
+
+
 def test_a_glitch_is_called_a_glitch_and_clean_samples_are_not(clean):
     layout = make_layout(clean, robust=_spec(clean))
     q = clean.q.copy()

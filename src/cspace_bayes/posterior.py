@@ -35,7 +35,12 @@ from cspace_bayes.likelihood import (
     likelihood_derivatives,
     whitened_residuals,
 )
-from cspace_bayes.robust import initial_nuisance, model_log_likelihood, nuisance_log_prior
+from cspace_bayes.robust import (
+    initial_nuisance,
+    model_log_likelihood,
+    nuisance_log_prior,
+    robust_derivatives,
+)
 
 __all__ = [
     "LAPLACE_DRAWS",
@@ -164,10 +169,16 @@ _objective_value = jax.jit(_objective, static_argnums=2)
 def _gradient_and_hessian(flat, layout: Layout, length_scale):
     """The gradient and the Hessian of the objective: on the fast path from the
     likelihood's per-state blocks (:func:`~cspace_bayes.likelihood.likelihood_derivatives`,
-    about 3 times faster on the simulated spindle), otherwise from one
-    forward-over-reverse pass (one compilation instead of two)."""
-    if layout.batches is not None and layout.robust is None:
-        gradient, hessian = likelihood_derivatives(layout, flat)
+    about 3 times faster on the simulated spindle; for the robust likelihood
+    :func:`~cspace_bayes.robust.robust_derivatives`, 14 times faster on a seven-constraint
+    catalogue scene), otherwise from one forward-over-reverse pass (one compilation
+    instead of two)."""
+    robust = layout.robust is not None
+    if (robust and layout.nuisance is None) or (not robust and layout.batches is not None):
+        if robust:
+            gradient, hessian = robust_derivatives(layout, flat)
+        else:
+            gradient, hessian = likelihood_derivatives(layout, flat)
         prior_gradient = jax.grad(log_prior, argnums=1)(layout, flat, length_scale)
         prior_hessian = jax.hessian(log_prior, argnums=1)(layout, flat, length_scale)
         return -(prior_gradient + gradient), -(prior_hessian + hessian)

@@ -232,5 +232,5 @@ def make_layout(
         return layout
     if sharing != "joint":
         raise ValueError("the robust likelihood needs joint sharing")
-    samples = robust_samples(layout, alternatives(problem))
+    samples = robust_samples(layout, alternatives(problem), mixture=robust.mixture)
     return layout.replace(robust=robust, robust_samples=samples)

@@ -61,6 +61,7 @@ import numpy as np
 
 from cspace_bayes.likelihood import (
     Layout,
+    _betas_t,
     constraint_params,
     log_likelihood,
     noise_covariance,
@@ -74,6 +75,7 @@ __all__ = [
     "SCALE_PRIOR_SD",
     "WEIGHT_PRIOR",
     "Robust",
+    "RobustBlock",
     "RobustSamples",
     "alternative_labels",
     "component_terms",
@@ -84,6 +86,7 @@ __all__ = [
     "nuisance_log_prior",
     "nuisance_values",
     "responsibilities",
+    "robust_derivatives",
     "robust_samples",
 ]
 
@@ -178,11 +181,8 @@ def alternative_labels(
     return out.astype(str)
 
 
-def nuisance_values(layout: Layout, x):
-    """The log noise scales (4,) and log weights (3,) from the flat vector's tail, or
-    from ``layout.nuisance`` where they are held fixed."""
-    spec = layout.robust
-    tail = x[layout.size :] if layout.nuisance is None else jnp.asarray(layout.nuisance)
+def _nuisance(spec: Robust, tail):
+    """The log noise scales (4,) and log weights (3,) from the free nuisance vector."""
     inferred = np.flatnonzero(spec.scales)
     log_scale = jnp.zeros(4).at[inferred].set(tail[: len(inferred)])
     if spec.mixture:
@@ -191,6 +191,18 @@ def nuisance_values(layout: Layout, x):
     else:
         log_w = jnp.array([0.0, -jnp.inf, -jnp.inf])
     return log_scale, log_w
+
+
+def _free_tail(layout: Layout, x):
+    """The nuisance vector the terms use: the flat vector's tail, or ``layout.nuisance``
+    where they are held fixed."""
+    return x[layout.size :] if layout.nuisance is None else jnp.asarray(layout.nuisance)
+
+
+def nuisance_values(layout: Layout, x):
+    """The log noise scales (4,) and log weights (3,) from the flat vector's tail, or
+    from ``layout.nuisance`` where they are held fixed."""
+    return _nuisance(layout.robust, _free_tail(layout, x))
 
 
 def initial_nuisance(spec: Robust) -> np.ndarray:
@@ -214,28 +226,82 @@ def nuisance_log_prior(layout: Layout, x):
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class RobustSamples:
-    r"""Every sample of the layout's groups, in their order, with the constraints of its
-    labelled and its alternative state in ``slots`` padded slots.
+class RobustBlock:
+    r"""Samples side by side, those of the same two states in runs, as
+    :class:`~cspace_bayes.likelihood.Batch` keeps them for the plain likelihood: either
+    the samples with no alternative state whose labelled state holds ``k``
+    constraints, or every sample with an alternative. Each side has the slots of its
+    widest state in the block (:meth:`used`): fewer blocks, so fewer compiled paths,
+    for a little padding of the few samples near transitions.
 
-    ``xi`` (2, slots, 5, n) and ``jac`` (2, slots, 5, 4, n) hold each slot's linear-form
-    row :math:`\xi(q)` and :math:`\partial\xi/\partial q` (labelled state first, then
-    the alternative), ``constraint`` (2, slots, n) its constraint's index and ``used``
-    (2, slots, n) 1.0 where the slot holds a constraint; ``alternative`` (n,) is 1.0
-    where the sample has an alternative state.
+    ``runs`` lists each run's ``(labelled state's constraints, alternative state's
+    constraints or None)`` and its length (static, so that each sample's β comes from
+    broadcasting, with no traced index); ``xi`` (k, 5, n) and ``jac`` (k, 5, 4, n) are
+    the labelled state's linear-form rows :math:`\xi(q)` and
+    :math:`\partial\xi/\partial q`, ``alt_xi`` (k', 5, n) and ``alt_jac`` the
+    alternative's, and ``position`` (n,) each sample's index in the layout's groups.
     """
 
+    runs: tuple = dataclasses.field(metadata={"static": True})
     xi: np.ndarray
     jac: np.ndarray
-    constraint: np.ndarray
-    used: np.ndarray
-    alternative: np.ndarray
+    alt_xi: np.ndarray
+    alt_jac: np.ndarray
+    position: np.ndarray
+
+    @property
+    def has_alternative(self) -> bool:
+        """Whether this block's samples have an alternative state."""
+        return self.runs[0][0][1] is not None
+
+    def used(self, side: int) -> np.ndarray:
+        """1.0 where a slot of one side holds a constraint, (k, n): the alternative
+        states of a block may hold fewer constraints than its widest (none, for free
+        space), and their empty slots have zero rows and unit variance."""
+        width = (self.xi if side == 0 else self.alt_xi).shape[0]
+        return np.concatenate(
+            [
+                np.broadcast_to((np.arange(width) < len(key[side] or ()))[:, None], (width, count))
+                for key, count in self.runs
+            ],
+            axis=1,
+        ).astype(np.float64)
+
+    def betas(self, betas_t, side: int):
+        """Each sample's β of one side's constraints, (k, 5, n), from ``betas_t`` (5, m)
+        (side 0: the labelled state, 1: the alternative; an empty slot's β is zero)."""
+        width = (self.xi if side == 0 else self.alt_xi).shape[0]
+        n = sum(count for _, count in self.runs)
+        if width == 0:
+            return jnp.zeros((0, 5, n))
+
+        def slot(key, j, count):
+            cs = key[side] or ()
+            value = betas_t[:, cs[j], None] if j < len(cs) else jnp.zeros((5, 1))
+            return jnp.broadcast_to(value, (5, count))
+
+        return jnp.stack(
+            [
+                jnp.concatenate([slot(key, j, count) for key, count in self.runs], axis=1)
+                for j in range(width)
+            ]
+        )
 
 
-def robust_samples(layout: Layout, alternatives: list) -> RobustSamples:
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RobustSamples:
+    """Every sample of the layout's groups in :class:`RobustBlock` s; ``order`` (n,) takes
+    the blocks' samples, concatenated, back to the order of the layout's groups."""
+
+    blocks: tuple[RobustBlock, ...]
+    order: np.ndarray
+
+
+def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> RobustSamples:
     """The :class:`RobustSamples` of ``layout``'s groups; ``alternatives`` gives, per group, each
     sample's alternative state's constraint indices (a tuple, ``()`` for free space)
-    or ``None``.
+    or ``None``; without the ``mixture`` no sample has one.
 
     Raises
     ------
@@ -244,47 +310,126 @@ def robust_samples(layout: Layout, alternatives: list) -> RobustSamples:
     """
     if any(m.linear_form is None for m in layout.models):
         raise ValueError("the robust likelihood needs every constraint model's linear form")
-    rows = []
+    keys, qs = [], []
     for group, alt in zip(layout.groups, alternatives, strict=True):
         for q, other in zip(group.q, alt, strict=True):
-            rows.append((q, group.constraints, other))
-    slots = max([len(c) for _, c, _ in rows] + [len(o or ()) for _, _, o in rows] + [1])
-    n = len(rows)
-    xi = np.zeros((2, slots, 5, n))
-    jac = np.zeros((2, slots, 5, 4, n))
-    constraint = np.zeros((2, slots, n), dtype=np.int64)
-    used = np.zeros((2, slots, n))
-    alternative = np.zeros(n)
-    every_q = np.array([q for q, _, _ in rows]).reshape(n, 4)
+            keys.append(
+                (group.constraints, tuple(other) if mixture and other is not None else None)
+            )
+            qs.append(q)
+    n = len(keys)
+    every_q = np.array(qs, dtype=np.float64).reshape(n, 4)
     forms = {m.linear_form.xi for m in layout.models}
     moments = {f: (map_rows(f, every_q), map_rows(jacobian_in_q(f), every_q)) for f in forms}
-    for i, (_, own, other) in enumerate(rows):
-        alternative[i] = other is not None
-        for side, cs in enumerate((own, other or ())):
-            for j, c in enumerate(cs):
+
+    def kind(key):  # the samples with an alternative in one block, the rest by k
+        return (True, 0) if key[1] is not None else (False, len(key[0]))
+
+    def sort_key(i):
+        label, other = keys[i]
+        return (kind(keys[i]), label, () if other is None else other, other is None, i)
+
+    def rows(cs, members):
+        xi = np.zeros((max([len(c) for c in cs] + [0]), 5, len(members)))
+        jac = np.zeros((xi.shape[0], 5, 4, len(members)))
+        for col, i in enumerate(members):
+            for j, c in enumerate(cs[col]):
                 values, derivatives = moments[layout.models[c].linear_form.xi]
-                xi[side, j, :, i] = values[i]
-                jac[side, j, :, :, i] = derivatives[i]
-                constraint[side, j, i] = c
-                used[side, j, i] = 1.0
-    return RobustSamples(xi, jac, constraint, used, alternative)
+                xi[j, :, col] = values[i]
+                jac[j, :, :, col] = derivatives[i]
+        return xi, jac
+
+    blocks, order = [], []
+    every = sorted(range(n), key=sort_key)
+    for k in sorted({kind(key) for key in keys}):
+        members = [i for i in every if kind(keys[i]) == k]
+        runs = []
+        for i in members:
+            if runs and runs[-1][0] == keys[i]:
+                runs[-1][1] += 1
+            else:
+                runs.append([keys[i], 1])
+        xi, jac = rows([keys[i][0] for i in members], members)
+        alt_xi, alt_jac = rows([keys[i][1] or () for i in members], members)
+        blocks.append(
+            RobustBlock(
+                runs=tuple((key, count) for key, count in runs),
+                xi=xi,
+                jac=jac,
+                alt_xi=alt_xi,
+                alt_jac=alt_jac,
+                position=np.asarray(members, dtype=np.int64),
+            )
+        )
+        order.extend(members)
+    return RobustSamples(tuple(blocks), np.argsort(np.asarray(order, dtype=np.int64)))
 
 
-def _state_terms(samples: RobustSamples, side, betas_t, noise_var, noise_var0, log_width):
-    """Per sample: ``log f_s + 4 log W`` (n,) of one side's state, and its D² (n,)."""
-    used = samples.used[side]  # (slots, n)
-    betas = betas_t[:, samples.constraint[side]]  # (5, slots, n)
-    r = jnp.sum(samples.xi[side] * jnp.moveaxis(betas, 0, 1), axis=1) * used  # (slots, n)
-    g = jnp.sum(samples.jac[side] * jnp.moveaxis(betas, 0, 1)[:, :, None], axis=1)
-    g = g * used[:, None]  # (slots, 4, n)
-    pad = (1.0 - used)[:, None] * jnp.eye(used.shape[0])[:, :, None]  # unit variance
+def _state_terms(xi, jac, betas, used, noise_var, noise_var0, log_width):
+    """Per sample: ``log f_s + 4 log W`` (n,) of one state, and its D² (n,), from its
+    linear-form rows ``xi`` (k, 5, n), ``jac`` (k, 5, 4, n), β (k, 5, n) and the slots
+    it uses, ``used`` (k, n) or None for all; ``noise_var0`` the stated noise where the
+    scales are inferred, else None. A state with no slot used is free space: the glitch's
+    density, 0."""
+    k, n = xi.shape[0], xi.shape[-1]
+    if k == 0:
+        return jnp.zeros(n), jnp.zeros(n)
+    r = jnp.sum(xi * betas, axis=1)  # (k, n)
+    g = jnp.sum(jac * betas[:, :, None], axis=1)  # (k, 4, n)
+    count = k
+    pad = 0.0
+    if used is not None:  # an empty slot: r = 0, G = 0, unit variance
+        pad = (1.0 - used)[:, None] * np.eye(k)[:, :, None]
+        count = jnp.asarray(used.sum(axis=0))
     e, logdet = whiten_logdet(r, noise_covariance(g, noise_var) + pad)
     d2 = jnp.sum(e**2, axis=1)
-    value = jnp.sum(used, axis=0) * (log_width - 0.5 * math.log(2 * math.pi)) - 0.5 * d2
+    value = count * (log_width - 0.5 * math.log(2 * math.pi)) - 0.5 * d2
     if noise_var0 is not None:
         _, logdet0 = whiten_logdet(r, noise_covariance(g, noise_var0) + pad)
         value = value - 0.5 * (logdet - logdet0)
     return value, d2
+
+
+def _block_terms(spec: Robust, block: RobustBlock, label_betas, alt_betas, tail, noise_var0):
+    """One block's per-sample log of :math:`w_c f_c(q_i)` (n, 3), or (n, 1) without the
+    mixture, and its D² (n,) to the labelled state."""
+    log_scale, log_w = _nuisance(spec, tail)
+    noise_var = noise_var0 * jnp.exp(2 * log_scale)
+    stated = None if not any(spec.scales) else noise_var0
+    used = block.used(0)
+    label, d2 = _state_terms(
+        block.xi,
+        block.jac,
+        label_betas,
+        None if used.all() else used,
+        noise_var,
+        stated,
+        spec.log_width,
+    )
+    if not spec.mixture:
+        return label[:, None], d2
+    glitch = jnp.zeros_like(label)
+    if not block.has_alternative:
+        norm = jnp.logaddexp(log_w[0], log_w[2])
+        missing = jnp.full_like(label, -jnp.inf)
+        return jnp.stack([label + log_w[0] - norm, missing, glitch + log_w[2] - norm], 1), d2
+    used = block.used(1)
+    other, _ = _state_terms(
+        block.alt_xi,
+        block.alt_jac,
+        alt_betas,
+        None if used.all() else used,
+        noise_var,
+        stated,
+        spec.log_width,
+    )
+    return jnp.stack([label + log_w[0], other + log_w[1], glitch + log_w[2]], axis=1), d2
+
+
+def _block_sum(spec, block, label_betas, alt_betas, tail, noise_var0):
+    """One block's log-likelihood: each sample's parts marginalised, summed."""
+    terms, _ = _block_terms(spec, block, label_betas, alt_betas, tail, noise_var0)
+    return jnp.sum(jax.nn.logsumexp(terms, axis=1))
 
 
 def component_terms(layout: Layout, x):
@@ -293,33 +438,23 @@ def component_terms(layout: Layout, x):
     in order: the log of :math:`w_c f_c(q_i)`, the glitch's :math:`f` as the unit.
 
     The alternative part is ``-inf`` where a sample has none, and the others are then
-    renormalised over :math:`w_1 + w_3`.
+    renormalised over :math:`w_1 + w_3`. Without the mixture, the labelled state's
+    part alone, (n, 1).
     """
     spec, samples = layout.robust, layout.robust_samples
-    params = constraint_params(layout, x)
-    betas_t = jnp.stack(
-        [m.linear_form.beta_from_params(p) for m, p in zip(layout.models, params, strict=True)],
-        axis=1,
+    betas_t = _betas_t(layout, constraint_params(layout, x))
+    tail, noise_var0 = _free_tail(layout, x), jnp.asarray(layout.noise_var)
+    if not samples.blocks:
+        return jnp.zeros((0, 3 if spec.mixture else 1)), jnp.zeros(0)
+    terms, d2 = zip(
+        *(
+            _block_terms(spec, b, b.betas(betas_t, 0), b.betas(betas_t, 1), tail, noise_var0)
+            for b in samples.blocks
+        ),
+        strict=True,
     )
-    log_scale, log_w = nuisance_values(layout, x)
-    noise_var0 = jnp.asarray(layout.noise_var)
-    noise_var = noise_var0 * jnp.exp(2 * log_scale)
-    stated = None if not any(spec.scales) else noise_var0
-    label, d2 = _state_terms(samples, 0, betas_t, noise_var, stated, spec.log_width)
-    if not spec.mixture:
-        return label[:, None], d2
-    other, _ = _state_terms(samples, 1, betas_t, noise_var, stated, spec.log_width)
-    has = samples.alternative > 0
-    norm = jnp.where(has, 0.0, jnp.logaddexp(log_w[0], log_w[2]))
-    terms = jnp.stack(
-        [
-            label + log_w[0] - norm,
-            jnp.where(has, other + log_w[1], -jnp.inf),
-            jnp.zeros_like(label) + log_w[2] - norm,
-        ],
-        axis=1,
-    )
-    return terms, d2
+    order = samples.order
+    return jnp.concatenate(terms)[order], jnp.concatenate(d2)[order]
 
 
 def model_log_likelihood(layout: Layout, x):
@@ -328,8 +463,112 @@ def model_log_likelihood(layout: Layout, x):
     robust one (up to a constant)."""
     if layout.robust is None:
         return log_likelihood(layout, x)
-    terms, _ = component_terms(layout, x)
-    return jnp.sum(jax.nn.logsumexp(terms, axis=1))
+    betas_t = _betas_t(layout, constraint_params(layout, x))
+    tail, noise_var0 = _free_tail(layout, x), jnp.asarray(layout.noise_var)
+    return sum(
+        _block_sum(layout.robust, b, b.betas(betas_t, 0), b.betas(betas_t, 1), tail, noise_var0)
+        for b in layout.robust_samples.blocks
+    )
+
+
+def _run_sums(block: RobustBlock, x):
+    """``x`` (..., n) summed over each run of a block, (runs, ...)."""
+    ids = np.repeat(np.arange(len(block.runs)), [count for _, count in block.runs])
+    return jax.ops.segment_sum(
+        jnp.moveaxis(x, -1, 0), ids, num_segments=len(block.runs), indices_are_sorted=True
+    )
+
+
+@jax.jit
+def robust_derivatives(layout: Layout, flat):
+    r"""The gradient and Hessian of :func:`model_log_likelihood` (robust, its nuisance
+    parameters free) in the flat vector: the features, then the nuisance parameters
+    :math:`\nu`.
+
+    Each sample's term depends on the flat vector only through the β of its labelled
+    and its alternative state's constraints and through :math:`\nu`: 5(k + k') + |ν|
+    numbers. Its Hessian there is one block per sample, summed over each run of a
+    :class:`RobustBlock` and placed by the run's constraints; then, as for the plain
+    likelihood (:func:`~cspace_bayes.likelihood.likelihood_derivatives`), with
+    :math:`J = \partial\beta/\partial x` and :math:`g_B` the gradient in β,
+
+    .. math::
+
+        \nabla^2_{xx} \log L = J^\top H_{BB} J + \sum_{a,m} g_{B,am}\,\nabla^2_x \beta_{am},
+        \qquad \nabla^2_{x\nu} \log L = J^\top H_{B\nu}.
+
+    The samples' β come from broadcasting over the runs, so no traced index is
+    differentiated (the general path's gather costs a scatter per direction: on a
+    seven-constraint scene of 2501 samples, 0.18 s per Hessian).
+    """
+    if layout.nuisance is not None:
+        raise ValueError("robust_derivatives needs the nuisance parameters free")
+    spec, size = layout.robust, layout.size
+    m = len(layout.constraints)
+    noise_var0 = jnp.asarray(layout.noise_var)
+    tail = flat[size:]
+    nu = tail.shape[0]
+
+    def betas_of(x):
+        return _betas_t(layout, constraint_params(layout, x))  # (5, m)
+
+    betas_t = betas_of(flat[:size])
+    grad_b = jnp.zeros(5 * m)  # (constraint, coefficient)
+    hess_b = jnp.zeros((5 * m, 5 * m))
+    cross = jnp.zeros((5 * m, nu))
+    grad_t = jnp.zeros(nu)
+    hess_t = jnp.zeros((nu, nu))
+    for block in layout.robust_samples.blocks:
+        lb, ab = block.betas(betas_t, 0), block.betas(betas_t, 1)
+        k, k2, n = lb.shape[0], ab.shape[0], lb.shape[-1]
+        width = 5 * (k + k2)
+
+        def total(lb, ab, t, block=block):
+            return _block_sum(spec, block, lb, ab, t, noise_var0)
+
+        gradient = jax.grad(total, argnums=(0, 1, 2))
+
+        def column(unit, lb=lb, ab=ab, gradient=gradient, k=k, k2=k2, n=n):
+            tl = jnp.broadcast_to(unit[: 5 * k].reshape(k, 5, 1), lb.shape)
+            ta = jnp.broadcast_to(unit[5 * k : 5 * (k + k2)].reshape(k2, 5, 1), ab.shape)
+            dl, da, dt = jax.jvp(gradient, (lb, ab, tail), (tl, ta, unit[5 * (k + k2) :]))[1]
+            return jnp.concatenate([dl.reshape(5 * k, n), da.reshape(5 * k2, n)]), dt
+
+        g_l, g_a, g_t = gradient(lb, ab, tail)
+        per_sample = jnp.concatenate([g_l.reshape(5 * k, n), g_a.reshape(5 * k2, n)])
+        rows, tails = jax.vmap(column)(jnp.eye(width + nu))  # (width+nu, width, n), (., nu)
+
+        # each run's rows of hess_b: 5 × constraint + coefficient, labelled state first
+        # (an empty slot's rows are those of constraint 0: its derivatives are zero)
+        def padded(cs, slots):
+            return (*cs, *[0] * (slots - len(cs)))
+
+        place = np.asarray(
+            [
+                [5 * c + a for c in padded(key[0], k) + padded(key[1] or (), k2) for a in range(5)]
+                for key, _ in block.runs
+            ]
+        ).reshape(len(block.runs), width)
+        grad_b = grad_b.at[place].add(_run_sums(block, per_sample))
+        summed = _run_sums(block, rows)  # (runs, width+nu columns, width rows)
+        hess_b = hess_b.at[place[:, :, None], place[:, None, :]].add(
+            jnp.swapaxes(summed[:, :width], 1, 2)
+        )
+        cross = cross.at[place].add(jnp.swapaxes(summed[:, width:], 1, 2))
+        grad_t = grad_t + g_t
+        hess_t = hess_t + tails[width:]
+    # to the order of jacfwd(betas_of): coefficient, then constraint
+    to_coefficient = np.arange(5 * m).reshape(m, 5).T.ravel()
+    jac = jax.jacfwd(betas_of)(flat[:size]).reshape(5 * m, size)[np.argsort(to_coefficient)]
+    grad_bt = grad_b.reshape(m, 5).T
+    curvature = jax.hessian(lambda x: jnp.sum(jax.lax.stop_gradient(grad_bt) * betas_of(x)))(
+        flat[:size]
+    )
+    h_xx = jac.T @ hess_b @ jac + curvature
+    h_xt = jac.T @ cross
+    gradient = jnp.concatenate([jac.T @ grad_b, grad_t])
+    hessian = jnp.block([[h_xx, h_xt], [h_xt.T, hess_t]])
+    return gradient, hessian
 
 
 @jax.jit
