@@ -14,8 +14,9 @@ four fits with ``--method``:
   glitches (``corrupt``);
 - ``understated``: the robust fit of data whose noise is 1.5 times the task file's.
 
-One CSV per scene in OUT_DIR (a rerun skips the scenes done, so several processes can
-share the seeds), then the pooled figures:
+One CSV per scene in OUT_DIR (a rerun skips the scenes done; a process claims a scene
+with a ``.claim`` file, so several processes can share the seeds: after a stopped run,
+remove the claims left), then the pooled figures:
 
 - per parameter (b, c, d, angle) of the determined constraints (KCR class): the RMSE
   of the corrupted fit over the clean fit's;
@@ -233,11 +234,18 @@ def main():
     if not args.summary:
         for seed in range(args.first_seed, args.first_seed + args.count):
             path = args.out / (f"spindle-{seed}.csv" if args.spindle else f"{seed}.csv")
-            if not path.exists():
-                rows = _rows(seed, args.method, args.spindle)
-                rows.to_csv(path.with_suffix(".part"), index=False)
-                path.with_suffix(".part").rename(path)
-                print(f"scene {seed} done", flush=True)
+            claim = path.with_suffix(".claim")  # taken by a process (remove it to redo)
+            if path.exists():
+                continue
+            try:
+                claim.open("x").close()
+            except FileExistsError:
+                continue
+            rows = _rows(seed, args.method, args.spindle)
+            rows.to_csv(path.with_suffix(".part"), index=False)
+            path.with_suffix(".part").rename(path)
+            claim.unlink()
+            print(f"scene {seed} done", flush=True)
     _summary(pd.concat(pd.read_csv(p) for p in sorted(args.out.glob("*.csv"))))
 
 
