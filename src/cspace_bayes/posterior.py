@@ -367,12 +367,15 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     tail = start[layout.size :]
     if layout.full_size > layout.size and tail.size == 0:
         tail = initial_nuisance(layout.robust)
-    start = finite_start(layout, start[: layout.size], length_scale)
+    # The least squares see the plain likelihood's residuals: the plain layout of the same
+    # samples, whose compiled functions the plain mode search before has already made.
+    plain = layout.replace(robust=None, robust_samples=None, nuisance=None)
+    start = finite_start(plain, start[: layout.size], length_scale)
     robust = {"loss": "cauchy", "f_scale": ROBUST_START_SCALE} if layout.robust else {}
     result = least_squares(
-        lambda x: np.asarray(_residuals_jit(jnp.asarray(x), layout, length_scale)),
+        lambda x: np.asarray(_residuals_jit(jnp.asarray(x), plain, length_scale)),
         start,
-        jac=lambda x: np.asarray(_residuals_jac(jnp.asarray(x), layout, length_scale)),
+        jac=lambda x: np.asarray(_residuals_jac(jnp.asarray(x), plain, length_scale)),
         method="trf",
         x_scale="jac",
         xtol=1e-10,
