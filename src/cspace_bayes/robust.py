@@ -238,8 +238,8 @@ class RobustBlock:
     constraints or None)`` and its length (static, so that each sample's β comes from
     broadcasting, with no traced index); ``xi`` (k, 5, n) and ``jac`` (k, 5, 4, n) are
     the labelled state's linear-form rows :math:`\xi(q)` and
-    :math:`\partial\xi/\partial q`, ``alt_xi`` (k', 5, n) and ``alt_jac`` the
-    alternative's, and ``position`` (n,) each sample's index in the layout's groups.
+    :math:`\partial\xi/\partial q`, and ``alt_xi`` (k', 5, n) and ``alt_jac`` the
+    alternative's; an empty slot's rows are zero.
     """
 
     runs: tuple = dataclasses.field(metadata={"static": True})
@@ -247,7 +247,6 @@ class RobustBlock:
     jac: np.ndarray
     alt_xi: np.ndarray
     alt_jac: np.ndarray
-    position: np.ndarray
 
     @property
     def has_alternative(self) -> bool:
@@ -341,8 +340,8 @@ def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> 
 
     blocks, order = [], []
     every = sorted(range(n), key=sort_key)
-    for k in sorted({kind(key) for key in keys}):
-        members = [i for i in every if kind(keys[i]) == k]
+    for which in sorted({kind(key) for key in keys}):
+        members = [i for i in every if kind(keys[i]) == which]
         runs = []
         for i in members:
             if runs and runs[-1][0] == keys[i]:
@@ -358,7 +357,6 @@ def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> 
                 jac=jac,
                 alt_xi=alt_xi,
                 alt_jac=alt_jac,
-                position=np.asarray(members, dtype=np.int64),
             )
         )
         order.extend(members)
