@@ -501,8 +501,9 @@ def _batch_terms(batch: Batch, betas, noise_var):
     return -0.5 * jnp.sum(_batch_whitened(batch, list(betas), noise_var) ** 2)
 
 
-def _run_sums(batch: Batch, x):
-    """``x`` (..., n) summed over each run of a batch, (runs, ...)."""
+def _run_sums(batch, x):
+    """``x`` (..., n) summed over each run of a batch, (runs, ...): any ``batch`` whose
+    ``runs`` are (key, count) pairs (:class:`Batch`, :class:`~cspace_bayes.robust.RobustBlock`)."""
     ids = np.repeat(np.arange(len(batch.runs)), [count for _, count in batch.runs])
     return jax.ops.segment_sum(
         jnp.moveaxis(x, -1, 0), ids, num_segments=len(batch.runs), indices_are_sorted=True

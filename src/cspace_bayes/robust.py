@@ -62,6 +62,7 @@ import numpy as np
 from cspace_bayes.likelihood import (
     Layout,
     _betas_t,
+    _run_sums,
     constraint_params,
     log_likelihood,
     noise_covariance,
@@ -394,16 +395,13 @@ def _block_terms(spec: Robust, block: RobustBlock, label_betas, alt_betas, tail,
     log_scale, log_w = _nuisance(spec, tail)
     noise_var = noise_var0 * jnp.exp(2 * log_scale)
     stated = None if not any(spec.scales) else noise_var0
-    used = block.used(0)
-    label, d2 = _state_terms(
-        block.xi,
-        block.jac,
-        label_betas,
-        None if used.all() else used,
-        noise_var,
-        stated,
-        spec.log_width,
-    )
+
+    def side(which, xi, jac, betas):
+        used = block.used(which)
+        mask = None if used.all() else used
+        return _state_terms(xi, jac, betas, mask, noise_var, stated, spec.log_width)
+
+    label, d2 = side(0, block.xi, block.jac, label_betas)
     if not spec.mixture:
         return label[:, None], d2
     glitch = jnp.zeros_like(label)
@@ -411,16 +409,7 @@ def _block_terms(spec: Robust, block: RobustBlock, label_betas, alt_betas, tail,
         norm = jnp.logaddexp(log_w[0], log_w[2])
         missing = jnp.full_like(label, -jnp.inf)
         return jnp.stack([label + log_w[0] - norm, missing, glitch + log_w[2] - norm], 1), d2
-    used = block.used(1)
-    other, _ = _state_terms(
-        block.alt_xi,
-        block.alt_jac,
-        alt_betas,
-        None if used.all() else used,
-        noise_var,
-        stated,
-        spec.log_width,
-    )
+    other, _ = side(1, block.alt_xi, block.alt_jac, alt_betas)
     return jnp.stack([label + log_w[0], other + log_w[1], glitch + log_w[2]], axis=1), d2
 
 
@@ -466,14 +455,6 @@ def model_log_likelihood(layout: Layout, x):
     return sum(
         _block_sum(layout.robust, b, b.betas(betas_t, 0), b.betas(betas_t, 1), tail, noise_var0)
         for b in layout.robust_samples.blocks
-    )
-
-
-def _run_sums(block: RobustBlock, x):
-    """``x`` (..., n) summed over each run of a block, (runs, ...)."""
-    ids = np.repeat(np.arange(len(block.runs)), [count for _, count in block.runs])
-    return jax.ops.segment_sum(
-        jnp.moveaxis(x, -1, 0), ids, num_segments=len(block.runs), indices_are_sorted=True
     )
 
 
