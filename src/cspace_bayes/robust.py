@@ -477,8 +477,8 @@ def robust_derivatives(layout: Layout, flat):
         \qquad \nabla^2_{x\nu} \log L = J^\top H_{B\nu}.
 
     The samples' β come from broadcasting over the runs, so no traced index is
-    differentiated (the general path's gather costs a scatter per direction: on a
-    seven-constraint scene of 2501 samples, 0.18 s per Hessian).
+    differentiated (a gather of each sample's β by an index array would cost a scatter
+    over every sample in each direction).
     """
     if layout.nuisance is not None:
         raise ValueError("robust_derivatives needs the nuisance parameters free")
