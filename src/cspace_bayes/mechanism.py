@@ -142,6 +142,11 @@ def _carrier(held: tuple):
     return jax.jit(jax.vmap(carry, (0, None, None)))
 
 
+def _features(task, names) -> set:
+    """The vertices and edges of the named constraints."""
+    return {f for n in names for f in (task.constraints[n].vertex, task.constraints[n].edge)}
+
+
 def _held(task, state, problem) -> tuple:
     names = list(problem.constraints)
     return tuple((task.constraints[c].model.name, names.index(c)) for c in task.states[state])
@@ -182,25 +187,27 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
     q0 = np.asarray(q0, dtype=np.float64)
     rng = np.random.default_rng(seed)
     fixed = {
-        feature
-        for label, names in task.states.items()
+        f
+        for names in task.states.values()
         if constraint not in names
-        for name in names
-        for feature in (task.constraints[name].vertex, task.constraints[name].edge)
+        for f in _features(task, names)
     }
-    own = {task.constraints[constraint].vertex, task.constraints[constraint].edge}
-    in_state = {
-        feature
-        for name in task.states[state]
-        for feature in (task.constraints[name].vertex, task.constraints[name].edge)
-    }
-    free = sorted(f for f in in_state if f not in fixed)
+    own = _features(task, [constraint])
+    free = sorted(f for f in _features(task, task.states[state]) if f not in fixed)
     if not own & set(free):
         return True  # every feature of the constraint is fixed elsewhere
     problem, layout = _layout(task, state, np.tile(q0, (SAMPLES, 1)))
     held = _held(task, state, problem)
     place = _placer(held)
     nv = len(layout.vertices)
+    noise_var = jnp.asarray(task.metric_noise_sd**2)
+    slots = {}  # each feature's two positions in the flat vector
+    for j, f in enumerate((*layout.vertices, *layout.edges)):
+        slots[f.name.split(":")[-1], f.kind] = (2 * j, 2 * j + 1)
+    columns, mine = [], []
+    for feature in free:
+        columns += slots[feature.name, feature.kind]
+        mine += [feature in own] * 2
     tested = 0
     for _ in range(TRIALS):
         # Random features (lengths N(0, (0.3 L)²), angles uniform), then in contact at q0.
@@ -213,15 +220,7 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
         q = _motion(task, held, params, q0, rng)
         if q is None:
             continue
-        noise_var = jnp.asarray(task.metric_noise_sd**2)
         info = np.asarray(_information(held)(layout, flat, jnp.asarray(q), noise_var))
-        slots = {}
-        for j, f in enumerate((*layout.vertices, *layout.edges)):
-            slots[f.name.split(":")[-1], f.kind] = (2 * j, 2 * j + 1)
-        columns, mine = [], []
-        for feature in free:
-            columns += slots[feature.name, feature.kind]
-            mine += [feature in own] * 2
         block = info[np.ix_(columns, columns)]
         scale = np.sqrt(np.diag(block))
         if not np.all(np.isfinite(block)) or np.any(scale == 0):

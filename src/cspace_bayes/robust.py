@@ -254,11 +254,15 @@ class RobustBlock:
         """Whether this block's samples have an alternative state."""
         return self.runs[0][0][1] is not None
 
+    def width(self, side: int) -> int:
+        """Slots of one side (0: the labelled state, 1: the alternative)."""
+        return (self.xi if side == 0 else self.alt_xi).shape[0]
+
     def used(self, side: int) -> np.ndarray:
         """1.0 where a slot of one side holds a constraint, (k, n): the alternative
         states of a block may hold fewer constraints than its widest (none, for free
         space), and their empty slots have zero rows and unit variance."""
-        width = (self.xi if side == 0 else self.alt_xi).shape[0]
+        width = self.width(side)
         return np.concatenate(
             [
                 np.broadcast_to((np.arange(width) < len(key[side] or ()))[:, None], (width, count))
@@ -270,7 +274,7 @@ class RobustBlock:
     def betas(self, betas_t, side: int):
         """Each sample's β of one side's constraints, (k, 5, n), from ``betas_t`` (5, m)
         (side 0: the labelled state, 1: the alternative; an empty slot's β is zero)."""
-        width = (self.xi if side == 0 else self.alt_xi).shape[0]
+        width = self.width(side)
         n = sum(count for _, count in self.runs)
         if width == 0:
             return jnp.zeros((0, 5, n))
@@ -327,7 +331,7 @@ def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> 
 
     def sort_key(i):
         label, other = keys[i]
-        return (kind(keys[i]), label, () if other is None else other, other is None, i)
+        return (kind(keys[i]), label, other or (), i)
 
     def rows(cs, members):
         xi = np.zeros((max([len(c) for c in cs] + [0]), 5, len(members)))
@@ -419,6 +423,13 @@ def _block_sum(spec, block, label_betas, alt_betas, tail, noise_var0):
     return jnp.sum(jax.nn.logsumexp(terms, axis=1))
 
 
+def _inputs(layout: Layout, x):
+    """What every block's terms take: each constraint's β (5, m), the nuisance vector
+    and the stated noise variances."""
+    betas_t = _betas_t(layout, constraint_params(layout, x))
+    return betas_t, _free_tail(layout, x), jnp.asarray(layout.noise_var)
+
+
 def component_terms(layout: Layout, x):
     """Each sample's three parts' log densities with their weights, (n, 3), and its
     squared distance to its labelled state (n,), for the samples of ``layout.groups``
@@ -429,8 +440,7 @@ def component_terms(layout: Layout, x):
     part alone, (n, 1).
     """
     spec, samples = layout.robust, layout.robust_samples
-    betas_t = _betas_t(layout, constraint_params(layout, x))
-    tail, noise_var0 = _free_tail(layout, x), jnp.asarray(layout.noise_var)
+    betas_t, tail, noise_var0 = _inputs(layout, x)
     if not samples.blocks:
         return jnp.zeros((0, 3 if spec.mixture else 1)), jnp.zeros(0)
     terms, d2 = zip(
@@ -450,8 +460,7 @@ def model_log_likelihood(layout: Layout, x):
     robust one (up to a constant)."""
     if layout.robust is None:
         return log_likelihood(layout, x)
-    betas_t = _betas_t(layout, constraint_params(layout, x))
-    tail, noise_var0 = _free_tail(layout, x), jnp.asarray(layout.noise_var)
+    betas_t, tail, noise_var0 = _inputs(layout, x)
     return sum(
         _block_sum(layout.robust, b, b.betas(betas_t, 0), b.betas(betas_t, 1), tail, noise_var0)
         for b in layout.robust_samples.blocks

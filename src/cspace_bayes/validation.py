@@ -159,22 +159,22 @@ def validate(task: Task, demos: Demonstrations, *, mechanisms: bool = False) -> 
             withs = "; ".join(
                 f"state {s} with {', '.join(n for n in task.states[s] if n != name)}" for s in held
             )
+            held_with = f"constraint {name} is only ever held together with other contacts"
+            advice = f"demonstrate {name} alone too, in a state of its own"
             if not mechanisms:
                 findings.append(
-                    f"constraint {name} is only ever held together with other contacts "
-                    f"({withs}): where they form a mechanism (as a block's two corners on a "
-                    "floor and a wall do), no motion within those states determines it; "
-                    f"demonstrate {name} alone too, in a state of its own"
+                    f"{held_with} ({withs}): where they form a mechanism (as a block's two "
+                    "corners on a floor and a wall do), no motion within those states "
+                    f"determines it; {advice}"
                 )
             elif not any(
                 motion_determines(task, name, s, typical_configuration(demos.q[states == s]))
                 for s in held
             ):
                 findings.append(
-                    f"constraint {name} is only ever held together with other contacts "
-                    f"({withs}), and they form a mechanism (as a block's two corners on a floor "
-                    "and a wall do; checked at random geometry): no motion within those states "
-                    f"determines it; demonstrate {name} alone too, in a state of its own"
+                    f"{held_with} ({withs}), and they form a mechanism (as a block's two "
+                    "corners on a floor and a wall do; checked at random geometry): no motion "
+                    f"within those states determines it; {advice}"
                 )
         onsets = active[1:] & ~active[:-1] & same_demo
         if not onsets.any():
