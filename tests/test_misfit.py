@@ -125,11 +125,61 @@ def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # c, along the floor, which a narrow sweep of θ leaves loose, within 0.2 m.
     assert abs(moved[3] - J[2]) <= 0.05 and abs(moved[2] - J[1]) <= 0.2, moved[2:4]
     found, table, _ = search_mode(layout, flat, 1.0)
-    assert "; searched again with vertex j (misfit 66); moved on a grid: " in found.message
+    assert (
+        "; searched again with vertex j (misfit 66); moved on a grid from the start: "
+        in found.message
+    )
     assert "kept: log posterior" in found.message
     assert not table.misfit.any()
     best = find_mode(layout, initial_flat(layout, TRUTH, 1.0), 1.0)
     np.testing.assert_allclose(found.flat, best.flat, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_the_search_restarts_from_the_start_and_from_the_mode_and_goes_on_while_it_gains(
+    monkeypatch,
+):
+    # The first search stops in the local mode of the test above (state 66 misfit).
+    # Each round restarts four times: vertex j on the grid's best point or at the
+    # prior's centre, each from the start and from the mode. Here every restart of the
+    # first round "finds" the same point 10 higher in log posterior, still misfit, so a
+    # second round runs from it; that one gains nothing, and the search stops.
+    import cspace_bayes.search as search_module
+    from cspace_bayes.search import _grid_restart
+
+    problem = three_data(0)
+    layout = make_layout(problem)
+    start = starting_estimates(problem)
+    start[2, 1:3] = (-0.49, -2.74)
+    flat = initial_flat(layout, start, 1.0)
+    local = find_mode(layout, flat, 1.0)
+    calls = []
+
+    def recorded(layout, point, length_scale):
+        calls.append(np.array(point))
+        gain = 0.0 if len(calls) == 1 else 10.0
+        return local._replace(log_posterior=local.log_posterior + gain, message=f"{len(calls)}")
+
+    monkeypatch.setattr(search_module, "find_mode", recorded)
+    found, table, _ = search_mode(layout, flat, 1.0)
+    assert len(calls) == 1 + 4 + 4
+    moved = _grid_restart(layout, local.flat, [1], [], 1.0)
+    centre = local.flat.copy()
+    centre[2:4] = 0.0
+    from_start = [flat.copy(), flat.copy()]
+    from_start[0][2:4], from_start[1][2:4] = moved[2:4], 0.0
+    for got, want in zip(calls[1:5], [from_start[0], moved, from_start[1], centre], strict=True):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(calls[6], moved)  # the second round, from the same point
+    assert found.log_posterior == local.log_posterior + 10
+    assert "; searched again with vertex j (misfit 66); moved on a grid from the start: " in (
+        found.message
+    )
+    assert "; and again with vertex j (misfit 66); moved on a grid from the start: " in (
+        found.message
+    )
+    assert found.message.endswith(f"kept: log posterior {local.log_posterior + 10:.6g}")
+    assert table.misfit.any()
 
 
 def test_a_state_beyond_the_noise_by_chance_is_unexplained_and_its_features_searchable():

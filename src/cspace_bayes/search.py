@@ -14,12 +14,17 @@ from cspace_bayes.likelihood import Layout
 from cspace_bayes.misfit import MISFIT_P, StateFit, private_features, state_fit, unexplained
 from cspace_bayes.posterior import Mode, find_mode, length_scales, log_posterior
 
-__all__ = ["RESTART_ANGLES", "RESTART_LENGTHS", "search_mode"]
+__all__ = ["RESTART_ANGLES", "RESTART_LENGTHS", "SEARCH_ROUNDS", "search_mode"]
 
 #: The grids over which :func:`search_mode` restarts a misfit feature: lengths over
 #: ±2 prior scales (the feature's part's) in steps of a tenth, normal angles every 5°.
 RESTART_LENGTHS = np.linspace(-2.0, 2.0, 41)
 RESTART_ANGLES = np.radians(np.arange(-180, 180, 5))
+
+#: At most this many rounds of restarts (:func:`search_mode`), each from the best mode
+#: of the round before while that still leaves a state unexplained: on the catalogue's
+#: training scene 17 the second round found the mode that the truth leads to.
+SEARCH_ROUNDS = 3
 
 
 @functools.partial(jax.jit, static_argnums=2)
@@ -62,22 +67,27 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
     are still distinct surfaces at its data. Where some state's distances are beyond
     what the noise explains (:func:`~cspace_bayes.misfit.unexplained`: misfit, or
     only a little off but beyond chance), or some pair dependent, the search runs
-    twice more from ``start``, with each feature that only such states'
-    constraints use, and each feature of a dependent pair's weaker
-    constraint that the other does not use
+    again, with each feature that only such states' constraints use, and each
+    feature of a dependent pair's weaker constraint that the other does not use
     (:func:`~cspace_bayes.dependence.weaker_features`), moved (1) to the best point
     of a grid (a vertex's (c, d) over ±2 prior scales, an edge's offset likewise and
     its normal every 5°), the rest held at the mode found, and (2) to the prior's
-    centre (lengths 0, normals kept); of the three modes, the highest without a
-    dependent pair is kept (the highest of all if every one has one). A point with a
-    dependent pair is not a mode of the model, whose first-order distance fails
-    there (:mod:`cspace_bayes.dependence`), even where its log posterior is higher.
+    centre (lengths 0, normals kept); each of the two from ``start`` with those
+    features moved and from the mode with those features moved. The highest mode
+    without a dependent pair is kept (the highest of all if every one has one). A
+    point with a dependent pair is not a mode of the model, whose first-order
+    distance fails there (:mod:`cspace_bayes.dependence`), even where its log
+    posterior is higher. Where the mode kept is higher than the round's and still
+    leaves a state unexplained, the next round starts from it, up to
+    :data:`SEARCH_ROUNDS` rounds.
 
-    Why two restarts, and from ``start`` rather than from the mode found: the valleys
-    of poorly determined constraints hold local modes of their own, so neither the
-    grid's point nor the prior's centre always leads to the highest mode, and a
-    restart from the mode found keeps the compromise that the misfit features have
-    already pulled their neighbours into (the cases on the simulated spindle are in
+    Why four restarts: the valleys of poorly determined constraints hold local modes
+    of their own, so neither the grid's point nor the prior's centre always leads to
+    the highest mode. A restart from ``start`` leaves behind the compromise that the
+    misfit features have pulled their neighbours into; one from the mode keeps the
+    neighbours where the other states' data put them. Each has found modes that the
+    other missed, by 140 to 450 in log posterior on the catalogue's training scenes 1
+    and 17 (docs/lab/2026-12-18-session-23.md; the spindle's cases are in
     docs/lab/2026-12-model-record.md, "Pipeline", step 2).
 
     Returns the mode, its :func:`~cspace_bayes.misfit.state_fit` table and its
@@ -86,18 +96,61 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
     found = find_mode(layout, start, length_scale)
     table = state_fit(layout, found.flat)
     pairs = dependence(layout, found.flat)
+    best, best_table, best_pairs = found, table, pairs
+    best_dependent = bool(pairs.dependent.any())
+    said, evaluations = [], found.evaluations  # what each restart found, in words
+    for round_ in range(SEARCH_ROUNDS):
+        restarts = _restarts(layout, start, best.flat, best_table, best_pairs, length_scale)
+        if restarts is None:
+            break
+        text, points = restarts
+        said.append(f"{'searched again' if round_ == 0 else 'and again'} with {text}")
+        improved = False
+        for how, point in points:
+            again = find_mode(layout, point, length_scale)
+            evaluations += again.evaluations
+            again_pairs = dependence(layout, again.flat)
+            dependent = bool(again_pairs.dependent.any())
+            said.append(
+                f"{how}: log posterior {again.log_posterior:.6g}"
+                f"{', a dependent pair' * dependent} ({again.message})"
+            )
+            # without a dependent pair where the best has one, else higher beyond rounding
+            if (not dependent, again.log_posterior - 1e-6) > (
+                not best_dependent,
+                best.log_posterior,
+            ):
+                best, best_dependent, best_pairs, improved = again, dependent, again_pairs, True
+        if not improved:
+            break
+        best_table = state_fit(layout, best.flat)
+    if not said:
+        return found, table, pairs
+    first = f"{found.message} (log posterior {found.log_posterior:.6g}"
+    first += f"{', a dependent pair' * bool(pairs.dependent.any())})"
+    kept = "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
+    message = "; ".join([first, *said, f"kept: {kept}"])
+    return best._replace(message=message, evaluations=evaluations), best_table, best_pairs
+
+
+def _restarts(layout: Layout, start, flat, table: StateFit, pairs: Dependence, length_scale):
+    """What :func:`search_mode` moves at the mode ``flat`` (its state fit ``table`` and
+    dependence ``pairs``), and from where it searches again: ``None`` where every state
+    is explained and no pair dependent, else the features and why in words, and the
+    (how, restart point) pairs."""
     suspect = unexplained(table)
     misfit_v, misfit_e = private_features(layout, table, suspect)
     weak_v, weak_e = weaker_features(layout, pairs)
     vertices, edges = sorted({*misfit_v, *weak_v}), sorted({*misfit_e, *weak_e})
     if not (vertices or edges):
-        return found, table, pairs
-    slots = [2 * v for v in vertices] + [2 * len(layout.vertices) + 2 * e for e in edges]
-    moved = _grid_restart(layout, found.flat, vertices, edges, length_scale)
-    centre = np.array(found.flat)
+        return None
+    nv = len(layout.vertices)
+    slots = [2 * v for v in vertices] + [2 * nv + 2 * e for e in edges]
+    moved = _grid_restart(layout, flat, vertices, edges, length_scale)
+    centre = np.array(flat, dtype=np.float64)
     for first in slots:
         centre[first] = 0.0  # a vertex at (0, 0), an edge's offset 0 with its normal kept
-        if first < 2 * len(layout.vertices):
+        if first < 2 * nv:
             centre[first + 1] = 0.0
     names = [f"vertex {layout.vertices[v].name}" for v in vertices]
     names += [f"edge {layout.edges[e].name}" for e in edges]
@@ -110,28 +163,10 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
             why.append(f"beyond the noise, p < {MISFIT_P:.0e}: {', '.join(table.state[beyond])}")
     if weak_v or weak_e:
         why.append(f"dependent {'; '.join(dependent_text(pairs, layout.constraints))}")
-
-    stuck = bool(pairs.dependent.any())
-    best, best_dependent, best_pairs = found, stuck, pairs
-    message = f"; searched again with {', '.join(names)} ({'; '.join(why)})"
-    evaluations = found.evaluations
+    points = []
     for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
         restart = np.array(start, dtype=np.float64)
         for first in slots:
             restart[first : first + 2] = point[first : first + 2]
-        again = find_mode(layout, restart, length_scale)
-        evaluations += again.evaluations
-        again_pairs = dependence(layout, again.flat)
-        dependent = bool(again_pairs.dependent.any())
-        message += f"; {how}: log posterior {again.log_posterior:.6g}"
-        message += f"{', a dependent pair' * dependent} ({again.message})"
-        # without a dependent pair where the best has one, else higher beyond rounding
-        if (not dependent, again.log_posterior - 1e-6) > (not best_dependent, best.log_posterior):
-            best, best_dependent, best_pairs = again, dependent, again_pairs
-    first = f"{found.message} (log posterior {found.log_posterior:.6g}"
-    first += f"{', a dependent pair' * stuck})"
-    message = f"{first}{message}; kept: " + (
-        "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
-    )
-    best = best._replace(message=message, evaluations=evaluations)
-    return best, table if best is found else state_fit(layout, best.flat), best_pairs
+        points += [(f"{how} from the start", restart), (f"{how} from the mode", point)]
+    return f"{', '.join(names)} ({'; '.join(why)})", points
