@@ -275,17 +275,18 @@ def test_calibrate_refuses_bad_numbers(capsys):
     assert "--scenes: 0 is not positive" in capsys.readouterr().err
 
 
-def test_calibrate_passes_nuts_settings_that_differ_from_fits():
-    from cspace_bayes.cli import _nuts_options, _parser
+def test_calibrate_passes_fit_settings_that_differ_from_fits_defaults():
+    from cspace_bayes.cli import _fit_options, _parser
 
     def options(*extra):
-        return _nuts_options(
+        return _fit_options(
             _parser().parse_args(["calibrate", "--scenes", "1", "--out", "x", *extra])
         )
 
     assert options() is None  # nuts with fit's defaults
     assert options("--draws", "300", "--chains", "4") == {"draws": 300}
     assert options("--method", "map", "--draws", "300") is None  # map has no such settings
+    assert options("--method", "map", "--profile") == {"profile": True}
 
 
 def test_an_interrupted_command_says_so_without_a_traceback(monkeypatch, capsys, tmp_path):

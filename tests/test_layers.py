@@ -19,6 +19,7 @@ CORE = {
     "likelihood",
     "robust",
     "posterior",
+    "profile",
     "kcr",
     "misfit",
     "dependence",

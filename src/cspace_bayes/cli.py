@@ -173,6 +173,7 @@ def _parser() -> argparse.ArgumentParser:
         help="the prior's length scale L for every part (metres; default: the scenes' own, "
         "1 m): calibrations at several show the results' sensitivity to the prior",
     )
+    cal.add_argument("--profile", action="store_true", help="map: fit with --profile, as fit's")
     cal.add_argument("--chains", type=_positive_int, default=4, help="nuts: chains per fit")
     cal.add_argument("--draws", type=_positive_int, default=1000, help="nuts: draws per chain")
     cal.add_argument(
@@ -229,6 +230,13 @@ def _parser() -> argparse.ArgumentParser:
         default="parallel",
         help="parallel: spread NUTS chains over the CPU cores, those on one core in "
         "lockstep; vectorized: every chain in lockstep on one core (see docs/model.md)",
+    )
+    fit.add_argument(
+        "--profile",
+        action="store_true",
+        help="map: where the log posterior's profile along a poorly determined constraint's "
+        "parameter is wider than the Laplace interval, take the profile's (slower; see "
+        "docs/model.md)",
     )
     fit.add_argument(
         "--no-report", action="store_true", help="do not write report.html into the folder"
@@ -360,7 +368,7 @@ def _calibrate(args) -> int:
         workers=args.workers,
         constraints=args.constraints,
         length_scale=args.length_scale,
-        options=_nuts_options(args),
+        options=_fit_options(args),
         force=args.force,
     )
     last = args.first_seed + args.scenes - 1
@@ -377,10 +385,11 @@ def _calibrate(args) -> int:
     return 0
 
 
-def _nuts_options(args) -> dict | None:
-    """calibrate's NUTS settings, where they differ from fit's defaults (None for map)."""
-    if args.method != "nuts":
-        return None
+def _fit_options(args) -> dict | None:
+    """calibrate's settings of fit, where they differ from fit's defaults (None where none
+    does): NUTS's for nuts, the profile check for map."""
+    if args.method == "map":
+        return {"profile": True} if args.profile else None
     settings = {"chains": args.chains, "draws": args.draws, "warmup": args.warmup}
     defaults = {"chains": 4, "draws": 1000, "warmup": 1000}
     return {k: v for k, v in settings.items() if v != defaults[k]} or None
@@ -500,6 +509,7 @@ def _fit(args) -> int:
             max_tree_depth=args.max_tree_depth,
             chain_method=args.chain_method,
             progress=args.method == "nuts" and sys.stderr.isatty(),
+            profile=args.profile,
         )
     fallen = [
         c for c, r in zip(result.constraints, result.orientation, strict=True) if r != "approach"

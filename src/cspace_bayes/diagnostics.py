@@ -256,6 +256,8 @@ def check(result: FitResult, advise_flagged: bool = True) -> pd.DataFrame:
                 if ess < ESS_MIN:
                     unconverged.append(f"ess({p}) = {ess:.0f} < {ESS_MIN}")
         unconverged += _misfits(result, m) + _dependents(result, m)
+        if name in result.widened:
+            undetermined.append(result.widened[name])
         suspect = _suspects(result, m)
         if result.sd is None:
             status, reasons = "unchecked", ["no check ran: method 'tls' gives no uncertainty"]

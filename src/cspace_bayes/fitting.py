@@ -30,7 +30,13 @@ from cspace_bayes.fns import fns_params
 from cspace_bayes.likelihood import constraint_params
 from cspace_bayes.misfit import misfit_text, state_fit
 from cspace_bayes.orientation import flip, orient_all
-from cspace_bayes.posterior import find_mode, initial_flat, laplace_cov, laplace_draws
+from cspace_bayes.posterior import (
+    find_mode,
+    initial_flat,
+    laplace_cov,
+    laplace_draws,
+    profile_widening,
+)
 from cspace_bayes.posterior_tree import datatree, posterior_stats
 from cspace_bayes.problem import Problem, make_layout, prior_length_scale
 from cspace_bayes.results import FitResult, fit_status
@@ -86,6 +92,7 @@ def fit(
     max_tree_depth: int = 10,
     chain_method: str = "parallel",
     progress: bool = False,
+    profile: bool = False,
 ) -> FitResult:
     """Estimate every constraint of ``problem``.
 
@@ -106,6 +113,13 @@ def fit(
     progress : bool
         Show a progress bar while sampling (numpyro's, or with a block of loose
         features :mod:`cspace_bayes.sampling`'s own).
+    profile : bool
+        ``map`` only: follow the profile of the log posterior along each coordinate of
+        the poorly determined constraints' features, and where it is wider than the
+        Laplace interval take the profile's (:func:`cspace_bayes.posterior.profile_widening`;
+        ``FitResult.widened`` and the flags say where). It costs a constrained search
+        per profile point: on the catalogue's training scenes it made map fits 2.7 ×
+        slower.
 
     Returns
     -------
@@ -127,6 +141,8 @@ def fit(
         raise InputError(f"method {method!r} is unknown; use one of {', '.join(METHODS)}")
     if sharing not in SHARING:
         raise InputError(f"sharing {sharing!r} is unknown; use one of {', '.join(SHARING)}")
+    if profile and method != "map":
+        raise InputError(f"profile is a check of map's Laplace approximation, not of {method}'s")
     if method == "tls":
         return _finish(fit_tls(problem), [])
     layout = make_layout(problem, sharing)
@@ -200,17 +216,29 @@ def fit(
                 "ess_tail": np.nan,
             }
         )
-        draws_ = laplace_draws(layout, found.flat, cov, seed=seed)
+        widening, widened = None, {}
+        if profile:
+            widening, widened = _profile_check(problem, layout, found, cov, sd, length_scale)
+        draws_ = laplace_draws(layout, found.flat, cov, seed=seed, widening=widening)
         draws_[:, :, flips] = flip(draws_[:, :, flips])
         # e and f are the cosine and sine of an angle: their intervals are the draws',
-        # which stay in [-1, 1], not mean ± 1.645 sd.
+        # which stay in [-1, 1], not mean ± 1.645 sd; so are b, c and d's, and every sd,
+        # of a constraint whose intervals the profile widened.
         for k in (3, 4):
             lo, hi = np.quantile(draws_[0, :, :, k], [0.05, 0.95], axis=0)
             stats.iloc[k::5, 0], stats.iloc[k::5, 1] = lo, hi  # q05, q95
+        for m in (problem.constraints.index(name) for name in widened):
+            lo, hi = np.quantile(draws_[0, :, m], [0.05, 0.95], axis=0)
+            stats.iloc[5 * m : 5 * m + 3, 0], stats.iloc[5 * m : 5 * m + 3, 1] = lo[:3], hi[:3]
+            sd[m] = draws_[0, :, m].std(axis=0, ddof=1)
         noise = noise_table(problem, layout, found.flat, cov)
         tree = datatree(
             problem, draws_, None, method="map", sharing=sharing, seed=seed, noise=noise
         )
+        if profile:
+            tree["posterior"].attrs["profile_widened"] = "; ".join(
+                f"{name}: {text}" for name, text in widened.items()
+            )
         result = FitResult(
             method="map",
             problem=problem,
@@ -225,6 +253,7 @@ def fit(
             dependence=pairs,
             samples=sample_table(problem, layout, found.flat),
             noise=noise,
+            widened=widened,
         )
         return _finish(result, issues + _undetermined_issue(result))
     sampled_layout, sampled_mode, given_loose = layout, found, None
@@ -289,6 +318,46 @@ def fit(
     return _finish(
         result, issues + _undetermined_issue(result, check_sd, samples.loose_constraints)
     )
+
+
+#: The profile check of ``map`` looks at the constraints with a Laplace sd over this
+#: many times the task's tolerance: the catalogue's "poor" constraints (a KCR sd over
+#: twice the tolerance), where the Laplace approximation was found confidently wrong
+#: (docs/calibration.md).
+PROFILED_SHARE = 2.0
+
+
+def _profile_check(problem: Problem, layout, mode, cov, sd, length_scale):
+    """The profile of the log posterior (:func:`cspace_bayes.posterior.profile_widening`)
+    along each coordinate of the features of every constraint that its Laplace sds
+    leave poorly determined (an sd over :data:`PROFILED_SHARE` × the task's tolerance),
+    and, per constraint whose interval it widened, what it widened, in words. The
+    others are left alone: near the mode their posterior is close to the Laplace
+    approximation."""
+    task = problem.task
+    nv = len(layout.vertices)
+    loose = (sd[:, :3] > PROFILED_SHARE * task.tolerance_length).any(axis=1)
+    loose |= np.hypot(sd[:, 3], sd[:, 4]) > PROFILED_SHARE * task.tolerance_angle
+    owner = {}  # flat coordinate: (feature kind, index)
+    for k in np.flatnonzero(loose):
+        v, e = int(layout.vertex_of[k]), int(layout.edge_of[k])
+        owner.update({2 * v: ("c", v), 2 * v + 1: ("d", v)})
+        owner.update({2 * nv + 2 * e: ("b", e), 2 * nv + 2 * e + 1: ("normal", e)})
+    widening = profile_widening(layout, mode, cov, sorted(owner), length_scale)
+    widened = {}
+    for k, name in enumerate(problem.constraints):
+        v, e = int(layout.vertex_of[k]), int(layout.edge_of[k])
+        parts = []
+        for j, (what, index) in sorted(owner.items()):
+            if j not in widening.widened or index != (v if what in "cd" else e):
+                continue
+            parts.append(f"{what} {widening.factor(j):.2g}×")
+        if parts:
+            widened[name] = (
+                "the log posterior's profile is wider than the Laplace approximation, so the "
+                f"intervals are the profile's: {', '.join(parts)} the Laplace width"
+            )
+    return widening, widened
 
 
 #: A posterior sd of the normal direction above this many radians (a spread of about

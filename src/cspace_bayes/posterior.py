@@ -35,6 +35,7 @@ from cspace_bayes.likelihood import (
     likelihood_derivatives,
     whitened_residuals,
 )
+from cspace_bayes.profile import laplace_widening
 from cspace_bayes.robust import (
     initial_nuisance,
     model_log_likelihood,
@@ -56,6 +57,7 @@ __all__ = [
     "log_prior",
     "prior_floor",
     "prior_scales",
+    "profile_widening",
     "saddle_free",
 ]
 
@@ -482,10 +484,41 @@ def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
 #: Draws of the Laplace approximation that ``map`` stores as its posterior.
 LAPLACE_DRAWS = 1000
 
+#: How far from the mode :func:`profile_widening` follows a length's profile, in prior
+#: scales of its part (an angle's: up to π either way).
+PROFILE_REACH = 4.0
 
-def laplace_draws(layout: Layout, flat, cov, *, seed: int, n: int = LAPLACE_DRAWS) -> np.ndarray:
-    """Draws (1, n, m, 5) of every constraint's parameters from N(mode, Laplace covariance)."""
+
+def profile_widening(layout: Layout, mode: Mode, cov, coordinates, length_scale):
+    """Where the profile of the log posterior is wider than the Laplace interval, for the
+    flat ``coordinates`` of features (:func:`cspace_bayes.profile.laplace_widening`,
+    with the nuisance parameters of a robust layout among the coordinates maximised
+    over). Returns a :class:`~cspace_bayes.profile.Widening` of the flat vector."""
+    limits = np.full(len(mode.flat), math.pi)
+    limits[layout.length_index] = PROFILE_REACH * length_scales(layout, length_scale)
+
+    def objective(x):
+        return _objective_value(x, layout, length_scale)
+
+    def grad_hess(x):
+        return _objective_grad_hess(x, layout, length_scale)
+
+    return laplace_widening(objective, grad_hess, mode.flat, cov, coordinates, limits)
+
+
+def laplace_draws(
+    layout: Layout, flat, cov, *, seed: int, n: int = LAPLACE_DRAWS, widening=None
+) -> np.ndarray:
+    """Draws (1, n, m, 5) of every constraint's parameters from N(mode, Laplace covariance).
+
+    With a :class:`~cspace_bayes.profile.Widening`, each flat coordinate's deviation from
+    the mode is stretched by its factor on its side (``low`` below the mode, ``high``
+    above), so that the draws' 90 % interval is the profile's where it is wider.
+    """
     rng = np.random.default_rng(seed)
     flats = rng.multivariate_normal(flat, cov, size=n, method="eigh")
+    if widening is not None:
+        deviation = flats - flat
+        flats = flat + deviation * np.where(deviation < 0, widening.low, widening.high)
     params = jax.vmap(lambda x: constraint_params(layout, x))(jnp.asarray(flats))
     return np.array(params)[None]

@@ -128,6 +128,10 @@ class FitResult:
     noise : pandas.DataFrame or None
         Where noise scales were inferred, their posterior (``noise_scales.csv``,
         :func:`cspace_bayes.sample_results.noise_table`).
+    widened : dict
+        For ``map``, per constraint whose intervals the profile of the log posterior
+        widened beyond the Laplace approximation's, what it widened, in words
+        (:func:`cspace_bayes.posterior.profile_widening`); the flags repeat it.
     """
 
     method: str
@@ -145,6 +149,7 @@ class FitResult:
     status: FitStatus = OK
     samples: pd.DataFrame | None = None
     noise: pd.DataFrame | None = None
+    widened: dict = field(default_factory=dict)
 
     @classmethod
     def from_tables(
