@@ -101,6 +101,17 @@ def test_at_the_truth_every_state_fits_as_the_noise_says():
     assert state_fit(layout, initial_flat(layout, TRUTH, 1.0)).mean_d2.max() < 1e-20
 
 
+def far_start_local_mode():
+    """The three-surface scene with vertex j started 2.7 m off, and the local mode that
+    the first search reaches from there: the layout, the start and the mode."""
+    problem = three_data(0)
+    layout = make_layout(problem)
+    start = starting_estimates(problem)
+    start[2, 1:3] = (-0.49, -2.74)
+    flat = initial_flat(layout, start, 1.0)
+    return layout, flat, find_mode(layout, flat, 1.0)
+
+
 @pytest.mark.slow
 def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # From j 2.7 m off (what FNS gave j-3 on seed 84 of the simulated spindle) the
@@ -109,12 +120,7 @@ def test_a_vertex_started_far_off_is_searched_again_from_a_grid():
     # search, j started there, reaches the mode that the truth leads to.
     from cspace_bayes.search import _grid_restart
 
-    problem = three_data(0)
-    layout = make_layout(problem)
-    start = starting_estimates(problem)
-    start[2, 1:3] = (-0.49, -2.74)
-    flat = initial_flat(layout, start, 1.0)
-    local = find_mode(layout, flat, 1.0)
+    layout, flat, local = far_start_local_mode()
     table = state_fit(layout, local.flat)
     assert list(table.state[table.misfit]) == ["66"]
     assert table.mean_d2[2] > 100 * MISFIT_RATIO
@@ -147,12 +153,7 @@ def test_the_search_restarts_from_the_start_and_from_the_mode_and_goes_on_while_
     import cspace_bayes.search as search_module
     from cspace_bayes.search import _grid_restart
 
-    problem = three_data(0)
-    layout = make_layout(problem)
-    start = starting_estimates(problem)
-    start[2, 1:3] = (-0.49, -2.74)
-    flat = initial_flat(layout, start, 1.0)
-    local = find_mode(layout, flat, 1.0)
+    layout, flat, local = far_start_local_mode()
     calls = []
 
     def recorded(layout, point, length_scale):
