@@ -123,6 +123,11 @@ def test_map_applies_a_widening_to_its_draws_sds_intervals_and_flags(monkeypatch
     summary = result.summary().set_index(["constraint", "parameter"])
     assert summary.loc[("b-10", "b"), "q95"] == pytest.approx(np.quantile(draws, 0.95))
     assert result.sd[k, 0] == pytest.approx(draws.std(ddof=1))
+    # never narrower than the Laplace approximation's, for any parameter
+    assert np.all(result.sd[k] >= plain.sd[k])
+    bcd = summary.loc["b-10"].loc[list("bcd")]
+    plain_bcd = plain.summary().set_index(["constraint", "parameter"]).loc["b-10"].loc[list("bcd")]
+    assert np.all(bcd.q05 <= plain_bcd.q05) and np.all(bcd.q95 >= plain_bcd.q95)
     other = problem.constraints.index("b-8")
     np.testing.assert_array_equal(result.sd[other], plain.sd[other])
 

@@ -118,8 +118,8 @@ def fit(
         the poorly determined constraints' features, and where it is wider than the
         Laplace interval take the profile's (:func:`cspace_bayes.posterior.profile_widening`;
         ``FitResult.widened`` and the flags say where). It costs a constrained search
-        per profile point: on the catalogue's training scenes it made map fits 2.7 ×
-        slower.
+        per profile point: on the catalogue's validation scenes it made map fits about
+        twice as slow (docs/calibration.md).
 
     Returns
     -------
@@ -222,15 +222,18 @@ def fit(
         draws_ = laplace_draws(layout, found.flat, cov, seed=seed, widening=widening)
         draws_[:, :, flips] = flip(draws_[:, :, flips])
         # e and f are the cosine and sine of an angle: their intervals are the draws',
-        # which stay in [-1, 1], not mean ± 1.645 sd; so are b, c and d's, and every sd,
-        # of a constraint whose intervals the profile widened.
+        # which stay in [-1, 1], not mean ± 1.645 sd. A constraint whose intervals the
+        # profile widened takes the widened draws' sds and b, c, d intervals where they
+        # are wider than the Laplace ones (1000 draws' own scatter could narrow them).
         for k in (3, 4):
             lo, hi = np.quantile(draws_[0, :, :, k], [0.05, 0.95], axis=0)
             stats.iloc[k::5, 0], stats.iloc[k::5, 1] = lo, hi  # q05, q95
         for m in (problem.constraints.index(name) for name in widened):
-            lo, hi = np.quantile(draws_[0, :, m], [0.05, 0.95], axis=0)
-            stats.iloc[5 * m : 5 * m + 3, 0], stats.iloc[5 * m : 5 * m + 3, 1] = lo[:3], hi[:3]
-            sd[m] = draws_[0, :, m].std(axis=0, ddof=1)
+            lo, hi = np.quantile(draws_[0, :, m, :3], [0.05, 0.95], axis=0)
+            rows = slice(5 * m, 5 * m + 3)
+            stats.iloc[rows, 0] = np.minimum(stats.iloc[rows, 0].to_numpy(), lo)
+            stats.iloc[rows, 1] = np.maximum(stats.iloc[rows, 1].to_numpy(), hi)
+            sd[m] = np.maximum(sd[m], draws_[0, :, m].std(axis=0, ddof=1))
         noise = noise_table(problem, layout, found.flat, cov)
         tree = datatree(
             problem, draws_, None, method="map", sharing=sharing, seed=seed, noise=noise
