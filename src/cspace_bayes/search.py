@@ -14,7 +14,7 @@ from cspace_bayes.likelihood import Layout
 from cspace_bayes.misfit import MISFIT_P, StateFit, private_features, state_fit, unexplained
 from cspace_bayes.posterior import Mode, find_mode, length_scales, log_posterior
 
-__all__ = ["RESTART_ANGLES", "RESTART_LENGTHS", "SEARCH_ROUNDS", "search_mode"]
+__all__ = ["RESTART_ANGLES", "RESTART_LENGTHS", "ROUND_GAIN", "SEARCH_ROUNDS", "search_mode"]
 
 #: The grids over which :func:`search_mode` restarts a misfit feature: lengths over
 #: ±2 prior scales (the feature's part's) in steps of a tenth, normal angles every 5°.
@@ -25,6 +25,11 @@ RESTART_ANGLES = np.radians(np.arange(-180, 180, 5))
 #: of the round before while that still leaves a state unexplained: on the catalogue's
 #: training scene 17 the second round found the mode that the truth leads to.
 SEARCH_ROUNDS = 3
+
+#: A round is followed by another only where it raised the log posterior by more than
+#: this: a restart that falls back into the round's own mode differs from it by
+#: rounding, and on training scene 17 the first round's gain was 1.4.
+ROUND_GAIN = 1.0
 
 
 @functools.partial(jax.jit, static_argnums=2)
@@ -77,9 +82,9 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
     without a dependent pair is kept (the highest of all if every one has one). A
     point with a dependent pair is not a mode of the model, whose first-order
     distance fails there (:mod:`cspace_bayes.dependence`), even where its log
-    posterior is higher. Where the mode kept is higher than the round's and still
-    leaves a state unexplained, the next round starts from it, up to
-    :data:`SEARCH_ROUNDS` rounds.
+    posterior is higher. Where the mode kept is higher than the round's by more than
+    :data:`ROUND_GAIN` and still leaves a state unexplained, the next round starts
+    from it, up to :data:`SEARCH_ROUNDS` rounds.
 
     Why four restarts: the valleys of poorly determined constraints hold local modes
     of their own, so neither the grid's point nor the prior's centre always leads to
@@ -105,7 +110,7 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
             break
         text, points = restarts
         said.append(f"{'searched again' if round_ == 0 else 'and again'} with {text}")
-        improved = False
+        round_mode = best
         for how, point in points:
             again = find_mode(layout, point, length_scale)
             evaluations += again.evaluations
@@ -120,10 +125,12 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
                 not best_dependent,
                 best.log_posterior,
             ):
-                best, best_dependent, best_pairs, improved = again, dependent, again_pairs, True
-        if not improved:
+                best, best_dependent, best_pairs = again, dependent, again_pairs
+        if best is round_mode:
             break
         best_table = state_fit(layout, best.flat)
+        if not best.log_posterior > round_mode.log_posterior + ROUND_GAIN:
+            break
     if not said:
         return found, table, pairs
     first = f"{found.message} (log posterior {found.log_posterior:.6g}"
