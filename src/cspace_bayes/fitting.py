@@ -341,20 +341,21 @@ def _profile_check(problem: Problem, layout, mode, cov, sd, length_scale):
     nv = len(layout.vertices)
     loose = (sd[:, :3] > PROFILED_SHARE * task.tolerance_length).any(axis=1)
     loose |= np.hypot(sd[:, 3], sd[:, 4]) > PROFILED_SHARE * task.tolerance_angle
-    owner = {}  # flat coordinate: (feature kind, index)
-    for k in np.flatnonzero(loose):
+
+    def coordinates(k):  # a constraint's flat coordinates: c, d, b, normal angle
         v, e = int(layout.vertex_of[k]), int(layout.edge_of[k])
-        owner.update({2 * v: ("c", v), 2 * v + 1: ("d", v)})
-        owner.update({2 * nv + 2 * e: ("b", e), 2 * nv + 2 * e + 1: ("normal", e)})
-    widening = profile_widening(layout, mode, cov, sorted(owner), length_scale)
+        return (2 * v, 2 * v + 1, 2 * nv + 2 * e, 2 * nv + 2 * e + 1)
+
+    profiled = sorted({j for k in np.flatnonzero(loose) for j in coordinates(k)})
+    widening = profile_widening(layout, mode, cov, profiled, length_scale)
+    changed = set(widening.widened.tolist())
     widened = {}
     for k, name in enumerate(problem.constraints):
-        v, e = int(layout.vertex_of[k]), int(layout.edge_of[k])
-        parts = []
-        for j, (what, index) in sorted(owner.items()):
-            if j not in widening.widened or index != (v if what in "cd" else e):
-                continue
-            parts.append(f"{what} {widening.factor(j):.2g}×")
+        parts = [
+            f"{what} {widening.factor(j):.2g}×"
+            for what, j in zip(("c", "d", "b", "normal"), coordinates(k), strict=True)
+            if j in changed
+        ]
         if parts:
             widened[name] = (
                 "the log posterior's profile is wider than the Laplace approximation, so the "

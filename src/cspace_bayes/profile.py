@@ -67,14 +67,15 @@ class Widening(NamedTuple):
         return float(max(self.low[j], self.high[j]))
 
 
-def profile_drop(objective, grad_hess, mode_flat, j: int, value: float, warm=None):
+def profile_drop(objective, grad_hess, mode_flat, j: int, value: float, warm=None, base=None):
     r"""The profile's drop :math:`\Delta` at :math:`x_j` = ``value``, and the point.
 
     ``objective`` and ``grad_hess`` are those of the negative log posterior (a value, and
     the gradient and Hessian, of the whole flat vector); the other coordinates start
     from ``warm`` (default the mode) and follow SciPy's ``trust-exact`` for at most
     30 steps. A search that ends short gives a drop too large, so the interval that
-    follows is, if anything, too narrow, never wider than the data allow.
+    follows is, if anything, too narrow, never wider than the data allow. ``base`` is
+    the objective at the mode, where the caller has it already.
     """
     x0 = np.array(mode_flat if warm is None else warm, dtype=np.float64)
     x0[j] = value
@@ -103,7 +104,9 @@ def profile_drop(objective, grad_hess, mode_flat, j: int, value: float, warm=Non
         options={"maxiter": _STEPS, "gtol": 1e-6},
     )
     point = np.asarray(full(result.x))
-    return float(result.fun) - float(objective(jnp.asarray(mode_flat))), point
+    if base is None:
+        base = float(objective(jnp.asarray(mode_flat)))
+    return float(result.fun) - base, point
 
 
 def laplace_widening(objective, grad_hess, mode_flat, cov, coordinates, limits) -> Widening:
@@ -124,10 +127,11 @@ def laplace_widening(objective, grad_hess, mode_flat, cov, coordinates, limits) 
     low, high = np.ones(size), np.ones(size)
     lower, upper = np.full(size, np.nan), np.full(size, np.nan)
     mode_flat = np.asarray(mode_flat, dtype=np.float64)
+    base = float(objective(jnp.asarray(mode_flat)))
     for j in coordinates:
         half = _Z90 * math.sqrt(cov[j, j])
-        if half >= limits[j]:
-            continue  # the Laplace interval already reaches the limit
+        if not half < limits[j]:
+            continue  # the Laplace interval already reaches the limit (or is not finite)
         # Each search starts from the profile's point nearest on the mode's side, moved
         # as the Laplace approximation moves the others with x_j (its conditional mean:
         # the profile itself where the posterior is Gaussian), so that it follows a
@@ -139,8 +143,9 @@ def laplace_widening(objective, grad_hess, mode_flat, cov, coordinates, limits) 
             def drop_at(distance, j=j, sign=sign, slope=slope, found=found):
                 near = max(d for d in found if d < distance)
                 warm = found[near] + slope * sign * (distance - near)
+                value = mode_flat[j] + sign * distance
                 drop, found[distance] = profile_drop(
-                    objective, grad_hess, mode_flat, j, mode_flat[j] + sign * distance, warm
+                    objective, grad_hess, mode_flat, j, value, warm, base
                 )
                 return drop
 

@@ -101,8 +101,8 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
     found = find_mode(layout, start, length_scale)
     table = state_fit(layout, found.flat)
     pairs = dependence(layout, found.flat)
-    best, best_table, best_pairs = found, table, pairs
-    best_dependent = bool(pairs.dependent.any())
+    stuck = bool(pairs.dependent.any())
+    best, best_table, best_pairs, best_dependent = found, table, pairs, stuck
     said, evaluations = [], found.evaluations  # what each restart found, in words
     for round_ in range(SEARCH_ROUNDS):
         restarts = _restarts(layout, start, best.flat, best_table, best_pairs, length_scale)
@@ -134,7 +134,7 @@ def search_mode(layout: Layout, start, length_scale) -> tuple[Mode, StateFit, De
     if not said:
         return found, table, pairs
     first = f"{found.message} (log posterior {found.log_posterior:.6g}"
-    first += f"{', a dependent pair' * bool(pairs.dependent.any())})"
+    first += f"{', a dependent pair' * stuck})"
     kept = "the first" if best is found else f"log posterior {best.log_posterior:.6g}"
     message = "; ".join([first, *said, f"kept: {kept}"])
     return best._replace(message=message, evaluations=evaluations), best_table, best_pairs
