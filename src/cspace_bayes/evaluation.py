@@ -25,15 +25,23 @@ def true_residual(task, truth: pd.DataFrame, names):
     return lambda x: jnp.stack([m.phi(x, p) for m, p in zip(models, params, strict=True)])
 
 
+def _constrained_basis(task, truth, names, q_true) -> np.ndarray:
+    """An orthonormal basis (n, 4, k) of each sample's constrained directions, whitened."""
+    noise = np.asarray(task.noise_sd, dtype=float)
+    jacobian = jax.jit(jax.vmap(jax.jacfwd(true_residual(task, truth, names))))
+    g = np.asarray(jacobian(jnp.asarray(q_true)))  # (n, k, 4)
+    basis, _ = np.linalg.qr(np.swapaxes(g * noise, 1, 2))  # QR over the stack
+    return basis
+
+
+def _whitened_along(task, basis, q_true, q) -> np.ndarray:
+    noise = np.asarray(task.noise_sd, dtype=float)
+    return np.einsum("nik,ni->nk", basis, (np.asarray(q) - q_true) / noise)
+
+
 def constrained_errors(task, truth, names, q_true, q) -> np.ndarray:
     """Whitened errors (n, k) of ``q`` in the directions the true surfaces constrain."""
-    noise = np.asarray(task.noise_sd, dtype=float)
-    g = np.asarray(jax.vmap(jax.jacfwd(true_residual(task, truth, names)))(jnp.asarray(q_true)))
-    out = []
-    for rows, e in zip(g * noise, (np.asarray(q) - q_true) / noise, strict=True):
-        basis, _ = np.linalg.qr(rows.T)  # orthonormal basis of the constrained directions
-        out.append(basis.T @ e)
-    return np.array(out)
+    return _whitened_along(task, _constrained_basis(task, truth, names, q_true), q_true, q)
 
 
 def denoising_accuracy(task, truth, demos, true_q, denoised) -> pd.DataFrame:
@@ -50,11 +58,14 @@ def denoising_accuracy(task, truth, demos, true_q, denoised) -> pd.DataFrame:
         if not names:
             continue
         idx = np.flatnonzero(demos.state == label)
-        measured = constrained_errors(task, truth, names, true_q[idx], demos.q[idx])
-        cleaned = constrained_errors(task, truth, names, true_q[idx], denoised.q[idx])
-        residual = true_residual(task, truth, names)
-        phi_draws = np.asarray(jax.vmap(jax.vmap(residual))(jnp.asarray(denoised.draws[:, idx])))
-        phi = np.asarray(jax.vmap(residual)(jnp.asarray(denoised.q[idx])))
+        basis = _constrained_basis(task, truth, names, true_q[idx])
+        measured = _whitened_along(task, basis, true_q[idx], demos.q[idx])
+        cleaned = _whitened_along(task, basis, true_q[idx], denoised.q[idx])
+        # φ at every draw's projection and at the denoised point, in one compiled call.
+        points = np.concatenate([denoised.draws[:, idx], denoised.q[None, idx]])
+        residual = jax.jit(jax.vmap(jax.vmap(true_residual(task, truth, names))))
+        values = np.asarray(residual(jnp.asarray(points)))
+        phi_draws, phi = values[:-1], values[-1]
         within = np.abs(phi) <= 2 * np.nanstd(phi_draws, axis=0, ddof=1)
         unmarked = cleaned[denoised.status[idx] == "projected"]
         for key, value in zip("mduw", (measured, cleaned, unmarked, within), strict=True):
