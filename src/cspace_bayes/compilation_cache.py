@@ -27,9 +27,10 @@ __all__ = ["CACHE_ENV", "MIN_COMPILE_SECONDS", "cache_folder", "use_compilation_
 #: The environment variable that moves the cache or turns it off.
 CACHE_ENV = "CSPACE_BAYES_COMPILATION_CACHE"
 
-#: Programs that took at least this long to compile are kept (JAX's default is 1 s;
-#: many of a fit's programs take 0.2-1 s, and together they are most of its compile time).
-MIN_COMPILE_SECONDS = 0.2
+#: Programs that took at least this long to compile are kept: every one (JAX's default is
+#: 1 s). A map fit compiles about 150 programs, most under 0.2 s each, which together take
+#: several seconds to compile again and about 2 MB to keep.
+MIN_COMPILE_SECONDS = 0.0
 
 _OFF = {"", "0", "off", "false", "no"}
 
