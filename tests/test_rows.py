@@ -1,4 +1,4 @@
-"""map_rows: an eager vmap's values (to rounding), with one compilation per size class."""
+"""map_rows: an eager vmap's values (to rounding), with one compilation per function."""
 
 import jax
 import jax.numpy as jnp
@@ -6,11 +6,18 @@ import numpy as np
 import pytest
 
 from cspace_bayes.models import get_model
-from cspace_bayes.rows import _mapped, gradient_in_q, jacobian_in_q, map_rows, padded_size
+from cspace_bayes.rows import (
+    BLOCK_ROWS,
+    _mapped,
+    gradient_in_q,
+    jacobian_in_q,
+    map_rows,
+    padded_size,
+)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n", [0, 1, 63, 64, 65, 300])
+@pytest.mark.parametrize("n", [0, 1, 300, 1024, 1025, 2100])
 def test_map_rows_equals_vmap(n, rng):
     model = get_model("head_edge_vertex")
     q = rng.normal(size=(n, 4))
@@ -30,13 +37,13 @@ def test_map_rows_equals_vmap(n, rng):
         np.testing.assert_allclose(jac, jax.vmap(jax.jacfwd(model.linear_form.xi))(rows), **close)
 
 
-def test_sizes_in_one_class_share_one_compilation(rng):
+def test_every_size_shares_one_compilation(rng):
     def fn(q):
         return jnp.sin(q[0]) * q[1]
 
-    assert padded_size(70) == padded_size(128) == 128 and padded_size(5) == 64
-    for n in (70, 100, 128):
-        np.testing.assert_allclose(map_rows(fn, rng.normal(size=(n, 2))).shape, (n,))
+    assert BLOCK_ROWS == 1024  # the docs' figure of padding
+    for n in (0, 70, BLOCK_ROWS, BLOCK_ROWS + 1, 3 * BLOCK_ROWS + 5):
+        q = rng.normal(size=(n, 2))
+        np.testing.assert_allclose(map_rows(fn, q), np.sin(q[:, 0]) * q[:, 1], rtol=1e-14)
     assert _mapped(fn, 0)._cache_size() == 1
-    map_rows(fn, rng.normal(size=(129, 2)))
-    assert _mapped(fn, 0)._cache_size() == 2
+    assert padded_size(70) == padded_size(128) == 128 and padded_size(5) == 64
