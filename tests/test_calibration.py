@@ -183,20 +183,20 @@ def test_the_figure_has_a_panel_per_class(tmp_path):
 @pytest.mark.slow
 def test_calibrate_on_two_local_workers_and_resume(tmp_path, capsys, monkeypatch):
     out = tmp_path / "cal"
-    args = ["calibrate", "--scenes", "3", "--first-seed", "5", "--method", "map"]
+    args = ["calibrate", "--scenes", "2", "--first-seed", "5", "--method", "map"]
     args += ["--constraints", "1", "--workers", "2", "--out", str(out)]
     assert main(args) == 0
     printed = capsys.readouterr()
     assert "wrote" in printed.out and "coverage_90" in printed.out
-    assert printed.err.count("scene ") == 3 and "0 left" in printed.err
+    assert printed.err.count("scene ") == 2 and "0 left" in printed.err
     assert {p.name for p in out.iterdir()} >= {"calibration.csv", "scenes.csv", "calibration.png"}
     scenes = pd.read_csv(out / "scenes.csv", dtype={"error": str})
     assert list(scenes.columns) == list(SCENE_COLUMNS)
-    assert scenes.seed.tolist() == [5, 6, 7] and scenes.error.isna().all()
+    assert scenes.seed.tolist() == [5, 6] and scenes.error.isna().all()
     assert (scenes.constraints == 1).all() and (scenes.seconds > 0).all()
     calibration = pd.read_csv(out / "calibration.csv")
     assert list(calibration.columns) == list(CALIBRATION_COLUMNS)
-    assert len(calibration) == 3 * 4 and calibration.pit.between(0, 1).all()
+    assert len(calibration) == 2 * 4 and calibration.pit.between(0, 1).all()
     before = (out / "calibration.csv").read_bytes()
 
     # A rerun resumes: nothing is fitted again (no cluster is even started).

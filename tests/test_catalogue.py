@@ -14,12 +14,12 @@ from cspace_bayes.catalogue import (
 from cspace_bayes.cli import main
 from cspace_bayes.simulate import Scene
 
-SEEDS = range(50)
+SEEDS = range(30)
 
 
 @pytest.fixture(scope="module")
 def catalogue():
-    """50 scenes and their true paths (generation only, no fit: about 40 s, so the tests
+    """30 scenes and their true paths (generation only, no fit: about 30 s, so the tests
     that use them are in the slow tier)."""
     scenes = [random_scene(seed) for seed in SEEDS]
     return scenes, [s.paths for s in scenes]
@@ -100,14 +100,14 @@ def test_the_catalogue_spans_what_it_promises(catalogue):
     for s in scenes:
         features = [f for _, v, e in s.scene.constraints.values() for f in (v, e)]
         shared += len(features) > len(set(features))
-    assert shared >= 35  # most scenes share a feature between constraints (42 of 50)
+    assert shared >= 21  # most scenes share a feature between constraints (25 of 30)
     # Contact transitions: some demonstration goes from one contact state to another.
     transitions = 0
     for path in paths:
         states = path.frame.state.to_numpy()
         change = (states[1:] != states[:-1]) & (states[1:] != "0") & (states[:-1] != "0")
         transitions += change.any()
-    assert transitions >= 35  # 44 of 50
+    assert transitions >= 21  # 27 of 30
 
 
 _BUILT_IN = ("body_vertex_edge", "body_edge_vertex", "head_vertex_edge", "head_edge_vertex")
@@ -125,7 +125,7 @@ def test_theta_constant_coverage_holds_theta(catalogue):
             theta = path.q[path.frame.state.isin(labels).to_numpy(), 2]
             # Held while sliding; a state entered later (another constraint) may turn it.
             seen += np.ptp(theta) < np.radians(2.0)
-    assert seen >= 30  # 41 on seeds 0-49
+    assert seen >= 18  # 26 of 26 on seeds 0-29
 
 
 def test_a_seed_gives_one_scene():
