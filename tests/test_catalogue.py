@@ -38,14 +38,6 @@ def test_every_scene_keeps_the_guarantees(catalogue):
         assert _steps(path) < 0.05, scene.seed  # continuous paths: under 6 m/s at 120 Hz
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("seed", [4])
-def test_a_few_scenes_keep_the_guarantees(seed):
-    scene = random_scene(seed)
-    assert scene_guarantees(scene.scene, scene.paths.frame, scene.paths.q) == []
-    assert _steps(scene.paths) < 0.05
-
-
 def test_the_guarantees_are_checked():
     """Each guarantee, broken on purpose, is reported."""
     scene = Scene(
