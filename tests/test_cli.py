@@ -156,7 +156,9 @@ def test_console_script_runs(simulated, tmp_path):
 def test_fit_map_fills_sd_and_interval(simulated, tmp_path):
     out = tmp_path / "R"
     args = ["fit", str(simulated / "task.toml"), str(simulated / "demonstrations.csv")]
-    assert main([*args, "--out", str(out), "--method", "map"]) == 0
+    # The report of a map fit is tested in test_report.py and test_small_scene.py.
+    assert main([*args, "--out", str(out), "--method", "map", "--no-report"]) == 0
+    assert not (out / "report.html").exists()
     summary = pd.read_csv(out / "summary.csv")
     assert (summary.method == "map").all()
     assert summary[["mean", "sd", "q05", "q95"]].notna().all().all()
