@@ -394,15 +394,14 @@ def _project_segment(
     # Padded (the catalogue's) paths take fewer steps; their scenes check the result.
     projector = _slot_projector(_PADDED_ITERATIONS if pad else PROJECTION_ITERATIONS)
     chunk = _PADDED_ROWS[-1] if pad and rows > _PADDED_ROWS[-1] else rows
+    # NumPy arrays in, one transfer each (eager jnp operations would each be dispatched).
+    shared = (
+        np.ascontiguousarray(np.broadcast_to(params, (chunk, slots, 5))),
+        np.ascontiguousarray(np.broadcast_to(model_index, (chunk, slots))),
+        np.ascontiguousarray(np.broadcast_to(mask, (chunk, slots))),
+    )
     out = [
-        projector(
-            jnp.asarray(metric),
-            jnp.asarray(q_desired[start : start + chunk]),
-            jnp.broadcast_to(params, (chunk, slots, 5)),
-            jnp.broadcast_to(model_index, (chunk, slots)),
-            jnp.broadcast_to(mask, (chunk, slots)),
-            jnp.asarray(padded[start : start + chunk]),
-        )
+        projector(metric, q_desired[start : start + chunk], *shared, padded[start : start + chunk])
         for start in range(0, rows, chunk)
     ]
     return np.concatenate([np.array(o) for o in out])[:n]
