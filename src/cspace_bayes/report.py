@@ -44,7 +44,7 @@ from cspace_bayes.outputs import (
 )
 from cspace_bayes.problem import Problem
 from cspace_bayes.results import FitResult
-from cspace_bayes.rows import map_rows, padded_size
+from cspace_bayes.rows import padded_size
 
 __all__ = ["load_truth", "report_html", "write_report"]
 
@@ -139,23 +139,25 @@ def _estimates(summary: pd.DataFrame, column: str, constraints) -> np.ndarray:
 
 @functools.cache
 def _phi_over_q(phi):
-    """``params, q -> φ(q[j]; params)`` for every row ``j``: made once per model."""
+    """``(params rows, q rows) -> φ`` for every pair, compiled once per model and shape."""
     import jax
 
     over_q = jax.vmap(phi, (0, None))
-    return lambda params, q: over_q(q, params)
+    return jax.jit(jax.vmap(lambda params, q: over_q(q, params), (0, None)))
 
 
 def _phi_grid(model, q, params):
     """φ for every (params row, q row): shape (len(params), len(q)).
 
-    Both sets of rows are padded to a power of two (:func:`~cspace_bayes.rows.map_rows`),
+    Both sets of rows are padded to a power of two (:func:`~cspace_bayes.rows.padded_size`),
     so a report compiles a few functions per model, not one per constraint and panel.
     """
     q = np.asarray(q, dtype=np.float64)
-    n = len(q)
-    padded = np.pad(q, [(0, padded_size(n) - n), (0, 0)], mode="edge")
-    return map_rows(_phi_over_q(model.phi), np.asarray(params, dtype=np.float64), padded)[:, :n]
+    params = np.asarray(params, dtype=np.float64)
+    n, m = len(q), len(params)
+    q = np.pad(q, [(0, padded_size(n) - n), (0, 0)], mode="edge")
+    params = np.pad(params, [(0, padded_size(m) - m), (0, 0)], mode="edge")
+    return np.asarray(_phi_over_q(model.phi)(params, q))[:m, :n]
 
 
 def residual_figure(problem: Problem, m: int, estimate, draws=None, truth=None, suspect=None):
