@@ -241,3 +241,17 @@ def test_contact_points_lie_on_the_true_edges_for_every_builtin_model(spindle):
         points = contact_points(model, problem.q[problem.data_set(m)], params)
         np.testing.assert_allclose(points @ params[3:5], params[0], atol=1e-9)
     assert seen == set(GEOMETRY_MODELS)
+
+
+def test_phi_grid_pads_both_sets_of_rows_and_takes_empty_ones():
+    from cspace_bayes.models import get_model
+    from cspace_bayes.report import _phi_grid
+
+    model = get_model("body_vertex_edge")
+    q = np.random.default_rng(1).normal(size=(70, 4))
+    params = np.array([[0.1, 0.2, -0.1, 0.6, 0.8], [0.0, 0.1, 0.3, 1.0, 0.0]])
+    grid = _phi_grid(model, q, params)
+    expected = [[float(model.phi(row, p)) for row in q] for p in params]
+    np.testing.assert_allclose(grid, expected, rtol=1e-12, atol=1e-15)
+    assert _phi_grid(model, q, params[:0]).shape == (0, 70)  # no draws
+    assert _phi_grid(model, q[:0], params).shape == (2, 0)  # no data

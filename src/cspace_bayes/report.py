@@ -155,6 +155,8 @@ def _phi_grid(model, q, params):
     q = np.asarray(q, dtype=np.float64)
     params = np.asarray(params, dtype=np.float64)
     n, m = len(q), len(params)
+    if not n or not m:  # nothing to pad from (np.pad's "edge" needs a row)
+        return np.zeros((m, n))
     q = np.pad(q, [(0, padded_size(n) - n), (0, 0)], mode="edge")
     params = np.pad(params, [(0, padded_size(m) - m), (0, 0)], mode="edge")
     return np.asarray(_phi_over_q(model.phi)(params, q))[:m, :n]
