@@ -353,3 +353,44 @@ def test_nuts_with_the_robust_likelihood_samples_given_the_nuisance(glitched_fit
     pd.testing.assert_frame_equal(result.noise, mapped.noise)
     z = np.abs(result.params - mapped.params)[:, :3] / mapped.sd[:, :3]
     assert z.max() < 1.0, z  # near the map estimate
+
+
+@pytest.mark.slow
+def test_a_sample_near_a_state_with_one_constraint_more_is_not_set_aside():
+    """Near a transition into a state with one constraint more, a clean sample also lies
+    near the other surface, and the more specific state can explain it best; it then
+    still lies on every surface of its label, so it is not counted against it."""
+    import dataclasses
+
+    from cspace_bayes.catalogue import simulate_random
+    from cspace_bayes.models import PARAMETER_NAMES
+    from cspace_bayes.robust import alternative_contains_label, label_explained
+    from cspace_bayes.sample_results import sample_table
+
+    sim = simulate_random(2, constraints=3)  # 400 samples, 12 next to a larger state
+    task = dataclasses.replace(sim.task, robust=True, noise_scales="inferred")
+    problem = build_problem(task, demonstrations_from_frame(sim.demonstrations, task))
+    layout = make_layout(problem, robust=robust_settings(problem))
+    truth = sim.truth.set_index("constraint").loc[list(problem.constraints)]
+    x = initial_flat(layout, truth[list(PARAMETER_NAMES)].to_numpy(), task.length_scale)
+    x = np.r_[x, np.zeros(layout.robust.size - 2), np.log(0.02), np.log(0.02)]
+    p, _ = responsibilities(layout, x)
+    contains = alternative_contains_label(layout)
+    # the flags, against the states' constraint sets across each nearest transition
+    order = np.concatenate([s.samples for s in problem.states])
+    sets = {s.label: set(s.constraints) for s in problem.states}
+    across = alternative_labels(problem.demos.demo, problem.demos.state)[order]
+    labels = problem.demos.state[order]
+    expected = [a in sets and sets[s] < sets[a] for s, a in zip(labels, across, strict=True)]
+    np.testing.assert_array_equal(contains, expected)
+    # At the truth, with clean data: the larger state wins some of these samples ...
+    won = (p[:, 1] > 0.5) & contains
+    assert won.sum() >= 4
+    explained = label_explained(layout, p)
+    np.testing.assert_allclose(explained[~contains], p[~contains, 0])
+    # ... and not one sample is set aside.
+    assert explained.min() > 0.9
+    table = sample_table(problem, layout, x)
+    assert (table.p_outlier < 0.5).all()
+    suggested = table.suggested_state.to_numpy()[order]
+    assert (suggested[won] == across[won]).all()  # the larger state is still named

@@ -78,10 +78,12 @@ __all__ = [
     "Robust",
     "RobustBlock",
     "RobustSamples",
+    "alternative_contains_label",
     "alternative_labels",
     "component_terms",
     "explained_layout",
     "initial_nuisance",
+    "label_explained",
     "log_width",
     "model_log_likelihood",
     "nuisance_log_prior",
@@ -559,6 +561,41 @@ def robust_derivatives(layout: Layout, flat):
     return gradient, hessian
 
 
+def alternative_contains_label(layout: Layout) -> np.ndarray:
+    """Per sample of ``layout.groups``, in order: whether its alternative state holds
+    every constraint of its labelled state and more (a contact made a few samples
+    before the label says, or left a few samples after).
+
+    Explained by such a state, the sample lies on all of its label's surfaces too: its
+    label is then incomplete near the transition, not wrong, and
+    :func:`label_explained` counts that part for the label.
+    """
+    flags = [
+        np.full(count, other is not None and set(label) < set(other))
+        for block in layout.robust_samples.blocks
+        for (label, other), count in block.runs
+    ]
+    if not flags:
+        return np.zeros(0, dtype=bool)
+    return np.concatenate(flags)[layout.robust_samples.order]
+
+
+def label_explained(layout: Layout, p: np.ndarray) -> np.ndarray:
+    r"""Each sample's posterior probability that its labelled state's constraints hold
+    for it, from its parts' responsibilities ``p`` (n, 3) (:func:`responsibilities`):
+    the label's part, plus the alternative's where the alternative state holds every
+    constraint of the label (:func:`alternative_contains_label`). One minus it is the
+    sample's ``p_outlier``.
+
+    Near a transition into a state with one constraint more, a sample that fits its own
+    state also lies near the other surface, and the more specific explanation gains
+    :math:`\log W - \tfrac12 \log 2\pi` per constraint: it is ambiguous, not
+    mislabelled, and is not counted against its label.
+    """
+    p = np.asarray(p)
+    return p[:, 0] + np.where(alternative_contains_label(layout), p[:, 1], 0.0)
+
+
 @jax.jit
 def _responsibilities(layout: Layout, x):
     terms, d2 = component_terms(layout, x)
@@ -578,13 +615,15 @@ def responsibilities(layout: Layout, x) -> tuple[np.ndarray, np.ndarray]:
 def explained_layout(layout: Layout, x) -> Layout:
     """The plain layout of the samples that ``x`` explains by their label (a label
     responsibility of at least a half; all of them without the mixture), at the noise
-    the scales in ``x`` give: what the misfit and dependence checks then judge."""
+    the scales in ``x`` give: what the misfit and dependence checks then judge. A
+    sample explained by a state that holds its label's constraints and more counts as
+    explained by its label (:func:`label_explained`)."""
     log_scale, _ = nuisance_values(layout, x)
     noise_var = np.asarray(layout.noise_var) * np.exp(2 * np.asarray(log_scale))
     groups = layout.groups
     if layout.robust.mixture:
         p, _ = responsibilities(layout, x)
-        keep = p[:, 0] >= 0.5
+        keep = label_explained(layout, p) >= 0.5
         start, kept = 0, []
         for g in groups:
             n = len(g.q)

@@ -3,8 +3,10 @@
 ``samples.csv`` has one row per input row, in the file's order: ``demo, t, state``,
 ``distance`` (the Mahalanobis distance from the sample to its labelled state's
 surfaces at the estimate, at the estimated noise; 0 in free space), ``p_outlier``
-(the posterior probability that the labelled state does not explain the sample, at
-the mode; empty without the robust likelihood's mixture) and ``suggested_state``
+(the posterior probability that the labelled state's constraints do not explain the
+sample, at the mode; a state across the sample's nearest transition that holds them
+all and more counts as explaining it; empty without the robust likelihood's
+mixture) and ``suggested_state``
 (the state across the sample's nearest transition where that explains it best;
 otherwise empty).
 """
@@ -31,6 +33,7 @@ from cspace_bayes.models import COORDINATE_NAMES
 from cspace_bayes.problem import Problem
 from cspace_bayes.robust import (
     alternative_labels,
+    label_explained,
     nuisance_values,
     responsibilities,
 )
@@ -68,7 +71,7 @@ def sample_table(problem: Problem, layout: Layout, x) -> pd.DataFrame:
     if layout.robust is not None and layout.robust.mixture:
         p, d2 = responsibilities(layout, x)
         p_outlier[:] = 0.0  # free space explains any sample
-        p_outlier[order] = 1.0 - p[:, 0]
+        p_outlier[order] = 1.0 - label_explained(layout, p)
         across = alternative_labels(demos.demo, demos.state)[order]
         best = (p[:, 1] > p[:, 0]) & (p[:, 1] >= p[:, 2])
         suggested[order[best]] = across[best]
