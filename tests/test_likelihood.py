@@ -61,6 +61,24 @@ def test_layout_reproduces_every_constraint(problem, truth, mode):
         assert layout.edge_of[0] == layout.edge_of[1]
 
 
+def test_the_flat_vectors_slots_are_the_ones_split_reads():
+    from cspace_bayes.simulate import simulate_floor_wall
+
+    sim = simulate_floor_wall(seed=0, n=20)  # one vertex on two edges
+    layout = make_layout(
+        build_problem(sim.task, demonstrations_from_frame(sim.demonstrations, sim.task))
+    )
+    flat = np.arange(layout.size, dtype=np.float64)  # each slot holds its own position
+    vertex_cd, edge_b, edge_alpha = (np.asarray(a) for a in layout.split(flat))
+    np.testing.assert_array_equal(layout.offset_index, edge_b)
+    np.testing.assert_array_equal(layout.angle_index, edge_alpha)
+    np.testing.assert_array_equal(np.sort(layout.length_index), np.r_[vertex_cd.ravel(), edge_b])
+    for k in range(len(layout.constraints)):
+        v, e = layout.vertex_of[k], layout.edge_of[k]
+        expected = (*vertex_cd[v], edge_b[e], edge_alpha[e])
+        assert layout.constraint_slots(k) == tuple(int(i) for i in expected)
+
+
 @pytest.mark.slow
 def test_noise_free_data_have_zero_misfit_at_the_truth(spindle, problem, truth):
     df = spindle.demonstrations.copy()

@@ -129,7 +129,7 @@ def _predicted(jac, cov, layout, m):
     covariance ``cov`` of the flat vector, by the delta method through ``jac``, the
     Jacobian (m, 5, P) of every constraint's (b, c, d, e, f)."""
     sd = np.sqrt(np.maximum(np.einsum("ip,pq,iq->i", jac[m, :3], cov, jac[m, :3]), 0.0))
-    alpha = 2 * len(layout.vertices) + 2 * layout.edge_of[m] + 1
+    alpha = layout.edge_slots(layout.edge_of[m])[1]
     return sd, math.sqrt(max(cov[alpha, alpha], 0.0))
 
 

@@ -338,22 +338,16 @@ def _profile_check(problem: Problem, layout, mode, cov, sd, length_scale):
     others are left alone: near the mode their posterior is close to the Laplace
     approximation."""
     task = problem.task
-    nv = len(layout.vertices)
     loose = (sd[:, :3] > PROFILED_SHARE * task.tolerance_length).any(axis=1)
     loose |= np.hypot(sd[:, 3], sd[:, 4]) > PROFILED_SHARE * task.tolerance_angle
-
-    def coordinates(k):  # a constraint's flat coordinates: c, d, b, normal angle
-        v, e = int(layout.vertex_of[k]), int(layout.edge_of[k])
-        return (2 * v, 2 * v + 1, 2 * nv + 2 * e, 2 * nv + 2 * e + 1)
-
-    profiled = sorted({j for k in np.flatnonzero(loose) for j in coordinates(k)})
+    profiled = sorted({j for k in np.flatnonzero(loose) for j in layout.constraint_slots(k)})
     widening = profile_widening(layout, mode, cov, profiled, length_scale)
     changed = set(widening.widened.tolist())
     widened = {}
     for k, name in enumerate(problem.constraints):
         parts = [
             f"{what} {widening.factor(j):.2g}×"
-            for what, j in zip(("c", "d", "b", "normal"), coordinates(k), strict=True)
+            for what, j in zip(("c", "d", "b", "normal"), layout.constraint_slots(k), strict=True)
             if j in changed
         ]
         if parts:

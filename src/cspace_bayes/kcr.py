@@ -70,7 +70,5 @@ def kcr_bound(layout: Layout, flat, length_scale) -> KCRBound:
     cov = covariance(fisher_information(layout, flat, length_scale))
     sd = constraint_sd(layout, flat, cov)
     # The normal angle of each constraint is its edge's alpha.
-    nv = len(layout.vertices)
-    alpha_index = 2 * nv + 2 * np.asarray(layout.edge_of) + 1
-    angle_sd = np.sqrt(np.diag(cov)[alpha_index])
+    angle_sd = np.sqrt(np.diag(cov)[layout.angle_index[list(layout.edge_of)]])
     return KCRBound(sd=sd, angle_sd=angle_sd, cov=cov)

@@ -159,11 +159,35 @@ class Layout:
             samples[list(group.constraints)] += len(group.q)
         return samples
 
+    def vertex_slots(self, v: int) -> tuple[int, int]:
+        """Positions of vertex ``v``'s (c, d) in the flat vector."""
+        return 2 * int(v), 2 * int(v) + 1
+
+    def edge_slots(self, e: int) -> tuple[int, int]:
+        """Positions of edge ``e``'s (b, α) in the flat vector."""
+        first = 2 * len(self.vertices) + 2 * int(e)
+        return first, first + 1
+
+    def constraint_slots(self, k: int) -> tuple[int, int, int, int]:
+        """Positions of constraint ``k``'s (c, d, b, α) in the flat vector: its vertex's,
+        then its edge's."""
+        return (*self.vertex_slots(self.vertex_of[k]), *self.edge_slots(self.edge_of[k]))
+
+    @property
+    def offset_index(self) -> np.ndarray:
+        """Positions of every edge's offset b in the flat vector, in the edges' order."""
+        return 2 * len(self.vertices) + 2 * np.arange(len(self.edges))
+
+    @property
+    def angle_index(self) -> np.ndarray:
+        """Positions of every edge's normal angle α in the flat vector, in the edges'
+        order (constraint k's normal is ``angle_index[edge_of[k]]``)."""
+        return self.offset_index + 1
+
     @property
     def length_index(self) -> np.ndarray:
         """Positions of the lengths (every c, d and b) in the flat vector; the rest are angles."""
-        nv = 2 * len(self.vertices)
-        return np.r_[np.arange(nv), nv + 2 * np.arange(len(self.edges))]
+        return np.r_[np.arange(2 * len(self.vertices)), self.offset_index]
 
     def split(self, flat):
         """``(vertex_cd (nv, 2), edge_b (ne,), edge_alpha (ne,))`` from the flat vector

@@ -199,11 +199,12 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
     problem, layout = _layout(task, state, np.tile(q0, (SAMPLES, 1)))
     held = _held(task, state, problem)
     place = _placer(held)
-    nv = len(layout.vertices)
     noise_var = jnp.asarray(task.metric_noise_sd**2)
     slots = {}  # each feature's two positions in the flat vector
-    for j, f in enumerate((*layout.vertices, *layout.edges)):
-        slots[f.name.split(":")[-1], f.kind] = (2 * j, 2 * j + 1)
+    for v, f in enumerate(layout.vertices):
+        slots[f.name.split(":")[-1], f.kind] = layout.vertex_slots(v)
+    for e, f in enumerate(layout.edges):
+        slots[f.name.split(":")[-1], f.kind] = layout.edge_slots(e)
     columns, mine = [], []
     for feature in free:
         columns += slots[feature.name, feature.kind]
@@ -212,7 +213,7 @@ def motion_determines(task: Task, constraint: str, state: str, q0, *, seed: int 
     for _ in range(TRIALS):
         # Random features (lengths N(0, (0.3 L)²), angles uniform), then in contact at q0.
         flat = rng.normal(size=layout.size) * 0.3 * task.length_scale
-        flat[2 * nv + 1 :: 2] = rng.uniform(-np.pi, np.pi, len(layout.edges))
+        flat[layout.angle_index] = rng.uniform(-np.pi, np.pi, len(layout.edges))
         flat, miss = place(layout, jnp.asarray(flat), jnp.asarray(q0))
         if not np.abs(np.asarray(miss)).max() <= 1e-10:  # (NaN too: not placed)
             continue

@@ -325,7 +325,7 @@ def finite_start(layout: Layout, start, length_scale) -> np.ndarray:
     if finite(start):
         return start
     nv = len(layout.vertices)
-    alphas = 2 * nv + 2 * np.arange(len(layout.edges)) + 1
+    alphas = layout.angle_index
     # Fixed pseudo-random directions (seed 0), so that no two features move alike.
     turns = np.random.default_rng(0).standard_normal(len(start))
     for move_vertices in (False, True):

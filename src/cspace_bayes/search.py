@@ -48,9 +48,12 @@ def _grid_restart(layout: Layout, flat, vertices, edges, length_scale) -> np.nda
     def grid(k):
         return RESTART_LENGTHS * scale[k]
 
-    slots = [(2 * v, np.meshgrid(grid(2 * v), grid(2 * v), indexing="ij")) for v in vertices]
+    slots = [
+        (layout.vertex_slots(v)[0], np.meshgrid(grid(2 * v), grid(2 * v), indexing="ij"))
+        for v in vertices
+    ]
     slots += [
-        (2 * nv + 2 * e, np.meshgrid(grid(2 * nv + e), RESTART_ANGLES, indexing="ij"))
+        (layout.edge_slots(e)[0], np.meshgrid(grid(2 * nv + e), RESTART_ANGLES, indexing="ij"))
         for e in edges
     ]
     for first, (u, w) in slots:
@@ -151,14 +154,14 @@ def _restarts(layout: Layout, start, flat, table: StateFit, pairs: Dependence, l
     vertices, edges = sorted({*misfit_v, *weak_v}), sorted({*misfit_e, *weak_e})
     if not (vertices or edges):
         return None
-    nv = len(layout.vertices)
-    slots = [2 * v for v in vertices] + [2 * nv + 2 * e for e in edges]
+    slots = [list(layout.vertex_slots(v)) for v in vertices]
+    slots += [list(layout.edge_slots(e)) for e in edges]
     moved = _grid_restart(layout, flat, vertices, edges, length_scale)
     centre = np.array(flat, dtype=np.float64)
-    for first in slots:
-        centre[first] = 0.0  # a vertex at (0, 0), an edge's offset 0 with its normal kept
-        if first < 2 * nv:
-            centre[first + 1] = 0.0
+    for v in vertices:
+        centre[list(layout.vertex_slots(v))] = 0.0  # a vertex at (0, 0)
+    for e in edges:
+        centre[layout.edge_slots(e)[0]] = 0.0  # an edge's offset 0, its normal kept
     names = [f"vertex {layout.vertices[v].name}" for v in vertices]
     names += [f"edge {layout.edges[e].name}" for e in edges]
     why = []
@@ -173,7 +176,7 @@ def _restarts(layout: Layout, start, flat, table: StateFit, pairs: Dependence, l
     points = []
     for how, point in (("moved on a grid", moved), ("at the prior's centre", centre)):
         restart = np.array(start, dtype=np.float64)
-        for first in slots:
-            restart[first : first + 2] = point[first : first + 2]
+        for pair in slots:  # each moved feature's two coordinates
+            restart[pair] = point[pair]
         points += [(f"{how} from the start", restart), (f"{how} from the mode", point)]
     return f"{', '.join(names)} ({'; '.join(why)})", points

@@ -170,17 +170,16 @@ def coordinates(layout: Layout, mode: Mode, anchored: bool = True) -> Coordinate
     y` (from JAX, small), give :math:`H_y = J^\top H_{\tilde y} J`, exact where the
     gradient vanishes (the term of the map's second derivatives is the gradient's).
     """
-    nv = len(layout.vertices)
     vertex_cd, _, alpha0 = layout.split(jnp.asarray(mode.flat))
     frame = make_frame(layout, alpha0, anchored)
-    angles = np.arange(2 * nv + 1, layout.size, 2)
+    angles = layout.angle_index
     scale = np.ones(layout.size)
     scale[angles] = 0.5 * math.pi
     hessian = scale[:, None] * np.asarray(mode.hessian, dtype=np.float64) * scale[None, :]
     hessian[angles, angles] += 2.0
     y0 = np.asarray(mode.flat, dtype=np.float64).copy()
     y0[angles] = 0.0
-    y0[2 * nv :: 2] -= np.asarray(anchor_offsets(layout, frame, vertex_cd, alpha0))
+    y0[layout.offset_index] -= np.asarray(anchor_offsets(layout, frame, vertex_cd, alpha0))
 
     def unanchored(y):  # y -> (c, d; b, w)
         return flat_from_y(layout, y, frame).at[angles].set(y[angles])
