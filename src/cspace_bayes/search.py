@@ -42,26 +42,21 @@ def _grid_restart(layout: Layout, flat, vertices, edges, length_scale) -> np.nda
     """``flat`` with each listed vertex's (c, d), then each edge's (b, α), moved to the
     best point of a grid (the rest held): see :data:`RESTART_LENGTHS`."""
     x = np.array(flat, dtype=np.float64)
-    nv = len(layout.vertices)
-    scale = length_scales(layout, length_scale)  # c, d per vertex, then b per edge
+    scale = np.zeros(len(x))  # each length's prior scale, at its flat position
+    scale[layout.length_index] = length_scales(layout, length_scale)
 
-    def grid(k):
-        return RESTART_LENGTHS * scale[k]
+    def lengths(j):
+        return RESTART_LENGTHS * scale[j]
 
-    slots = [
-        (layout.vertex_slots(v)[0], np.meshgrid(grid(2 * v), grid(2 * v), indexing="ij"))
-        for v in vertices
-    ]
-    slots += [
-        (layout.edge_slots(e)[0], np.meshgrid(grid(2 * nv + e), RESTART_ANGLES, indexing="ij"))
-        for e in edges
-    ]
-    for first, (u, w) in slots:
+    grids = [((c, d), lengths(c), lengths(d)) for c, d in map(layout.vertex_slots, vertices)]
+    grids += [((b, a), lengths(b), RESTART_ANGLES) for b, a in map(layout.edge_slots, edges)]
+    for pair, first, second in grids:
+        u, w = np.meshgrid(first, second, indexing="ij")
         candidates = np.tile(x, (u.size, 1))
-        candidates[:, first], candidates[:, first + 1] = u.ravel(), w.ravel()
+        candidates[:, pair[0]], candidates[:, pair[1]] = u.ravel(), w.ravel()
         values = np.array(_objectives(jnp.asarray(candidates), layout, length_scale))
         values[~np.isfinite(values)] = np.inf
-        x[first : first + 2] = candidates[np.argmin(values), first : first + 2]
+        x[list(pair)] = candidates[np.argmin(values), list(pair)]
     return x
 
 
