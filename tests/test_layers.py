@@ -18,6 +18,7 @@ CORE = {
     "orientation",
     "likelihood",
     "robust",
+    "anchors",
     "posterior",
     "profile",
     "kcr",

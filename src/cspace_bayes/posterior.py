@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
+from cspace_bayes.anchors import Anchors, from_anchored, make_anchors, to_anchored
 from cspace_bayes.likelihood import (
     Layout,
     constraint_params,
@@ -194,6 +195,20 @@ def _gradient_and_hessian(flat, layout: Layout, length_scale):
 
 
 _objective_grad_hess = jax.jit(_gradient_and_hessian, static_argnums=2)
+
+_from_anchored_jit = jax.jit(from_anchored)
+
+
+@jax.jit
+def _anchor_chain(layout: Layout, anchors: Anchors, y, gradient):
+    r"""What carries the flat vector's gradient g and Hessian H to the anchored
+    coordinates y (:mod:`cspace_bayes.anchors`): :math:`J = \partial x/\partial y` and
+    :math:`\sum_i g_i \nabla^2_y x_i`, so that :math:`\nabla_y = J^\top g` and
+    :math:`\nabla^2_y = J^\top H J + \sum_i g_i \nabla^2_y x_i`. Small: the map alone,
+    not the likelihood, is differentiated."""
+    jac = jax.jacfwd(from_anchored, argnums=2)(layout, anchors, y)
+    curvature = jax.hessian(lambda v: jnp.dot(gradient, from_anchored(layout, anchors, v)))(y)
+    return jac, curvature
 
 
 #: Newton steps per phase, and the Newton decrement gᵀH⁻¹g/2 (in units of log
@@ -364,6 +379,12 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     at the stated noise, use SciPy's Cauchy loss (scale :data:`ROBUST_START_SCALE`
     noise sds) so that glitches do not drag the start, and the Newton and trust-region
     steps then work on the robust posterior itself.
+
+    The Newton and trust-region steps are taken in the anchored coordinates of
+    :mod:`cspace_bayes.anchors` (each edge's offset at its data), in which a loosely
+    determined vertex's valley is nearly straight: on the simulated spindle 37
+    trust-region steps instead of 500 in the flat vector, and with the robust likelihood
+    19 instead of 688.
     """
     start = np.asarray(start, dtype=np.float64)
     tail = start[layout.size :]
@@ -388,22 +409,28 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     # The prior's least precision bounds every curvature used.
     floor = prior_floor(layout, length_scale)
 
-    def value(x):
-        return _objective_value(x, layout, length_scale)
+    anchors = make_anchors(layout)
+
+    def value(y):
+        return _objective_value(_from_anchored_jit(layout, anchors, y), layout, length_scale)
 
     memory = {}
 
-    def grad_hess(x):
+    def grad_hess(y):
         # One entry of memory: the trust region asks for the gradient and the
         # Hessian of the same point one after the other.
-        key = np.asarray(x).tobytes()
+        key = np.asarray(y).tobytes()
         if key not in memory:
-            g, h = _objective_grad_hess(x, layout, length_scale)
+            y = jnp.asarray(y)
+            flat = _from_anchored_jit(layout, anchors, y)
+            g, h = _objective_grad_hess(flat, layout, length_scale)
+            jac, curvature = _anchor_chain(layout, anchors, y, g)
+            jac, g = np.asarray(jac), np.asarray(g)
             memory.clear()
-            memory[key] = np.asarray(g), np.asarray(h)
+            memory[key] = jac.T @ g, jac.T @ np.asarray(h) @ jac + np.asarray(curvature)
         return memory[key]
 
-    x = jnp.asarray(np.concatenate([result.x, tail]))
+    x = jnp.asarray(to_anchored(layout, anchors, np.concatenate([result.x, tail])))
     f = float(value(x))
     newton = trust = runs = 0
     while True:
@@ -432,9 +459,10 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
             f" (not the {NEWTON_DECREMENT:.0e} aimed for; "
             f"{'' if converged else 'not '}below {FOUND_DECREMENT:.0e}: {verdict})"
         )
+    flat = _from_anchored_jit(layout, anchors, x)
     return Mode(
-        flat=np.asarray(x),
-        hessian=grad_hess(x)[1],
+        flat=np.asarray(flat),
+        hessian=np.asarray(_objective_grad_hess(flat, layout, length_scale)[1]),
         success=converged,
         message=message,
         evaluations=int(result.nfev) + newton + trust,

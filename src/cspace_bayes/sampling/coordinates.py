@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cspace_bayes.anchors import anchor_offsets, make_anchors
 from cspace_bayes.likelihood import Layout
 from cspace_bayes.posterior import Mode, log_posterior
 
@@ -42,23 +43,10 @@ class Frame:
     r"""What maps the sampler's coordinates y to the flat vector, beside y itself.
 
     An edge's coordinates are :math:`(s, w)`: the normal angle
-    :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w` and the offset at its anchor,
-
-    .. math::
-
-        b = s + g_k(\bar q_k;\ c, d, \alpha), \qquad \varphi_k = g_k - b,
-
-    where k (``anchor_of``) is the constraint on the edge with the most samples and
-    :math:`\bar q_k` (``anchor_q``) their mean configuration: :math:`s = -\varphi_k(\bar
-    q_k)`. Every built-in model has this form, and for any model ``phi`` the map is
-    :math:`b = s + \varphi_k(\bar q_k; 0, c, d, e, f)`. Why: on narrow data the data fix
-    :math:`\varphi_k` near :math:`\bar q_k` to the noise over √n, but not the vertex
-    along its lever arm nor the normal exactly; with b itself as the coordinate, moving
-    either moves b with it (:math:`b \approx (e, f) \cdot (A + R(\theta)(c, d))` at
-    :math:`\bar q_k`), a thin tube that turns as the normal turns. At the anchor the
-    offset is nearly apart from them. The map is triangular with unit diagonal (b is s
-    plus a function of the other coordinates), so its Jacobian determinant is 1. An
-    edge whose constraints have no samples keeps :math:`s = b` (``anchor_of`` -1).
+    :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w` and the offset at its anchor
+    (:mod:`cspace_bayes.anchors`: :math:`b = s + g_k(\bar q_k;\ c, d, \alpha)`, with
+    k = ``anchor_of`` and :math:`\bar q_k` = ``anchor_q``), the coordinates in which
+    the mode search steps too.
     """
 
     alpha0: jax.Array  # (edges,)
@@ -67,38 +55,11 @@ class Frame:
 
 
 def make_frame(layout: Layout, alpha0, anchored: bool = True) -> Frame:
-    """The frame of ``layout`` with the mode's normal angles ``alpha0``.
-
-    Each edge is anchored at the mean configuration of the samples of its constraint
-    with the most samples (the first of them on a tie); with ``anchored`` false none is
-    (the offset b itself is the coordinate, for comparison).
-    """
-    samples = layout.constraint_samples
-    anchor_of, anchor_q = [], np.zeros((len(layout.edges), 4))
-    for e in range(len(layout.edges)):
-        users = [k for k in range(len(layout.constraints)) if layout.edge_of[k] == e]
-        k = max(users, key=lambda k: samples[k])
-        if samples[k] == 0 or not anchored:
-            anchor_of.append(-1)
-            continue
-        anchor_of.append(k)
-        anchor_q[e] = np.concatenate(
-            [np.asarray(g.q) for g in layout.groups if k in g.constraints]
-        ).mean(axis=0)
-    return Frame(jnp.asarray(alpha0), jnp.asarray(anchor_q), tuple(anchor_of))
-
-
-def anchor_offsets(layout: Layout, frame: Frame, vertex_cd, alpha):
-    r""":math:`g_k(\bar q_k)` of each edge's anchor (0 where it has none), (edges,)."""
-    offsets = []
-    for e, k in enumerate(frame.anchor_of):
-        if k < 0:
-            offsets.append(jnp.zeros(()))
-            continue
-        c, d = vertex_cd[layout.vertex_of[k]]
-        params = jnp.stack([0.0, c, d, jnp.cos(alpha[e]), jnp.sin(alpha[e])])
-        offsets.append(layout.models[k].phi(frame.anchor_q[e], params))
-    return jnp.stack(offsets) if offsets else jnp.zeros(0)
+    """The frame of ``layout`` with the mode's normal angles ``alpha0`` and the anchors
+    of :func:`~cspace_bayes.anchors.make_anchors` (none with ``anchored`` false: the
+    offset b itself is the coordinate, for comparison)."""
+    anchors = make_anchors(layout, anchored)
+    return Frame(jnp.asarray(alpha0), anchors.anchor_q, anchors.anchor_of)
 
 
 def moving_constraints(layout: Layout, frame: Frame, features) -> list[int]:
