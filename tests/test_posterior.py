@@ -128,11 +128,10 @@ def test_map_is_near_the_truth_with_honest_laplace_sd(mode):
 @pytest.mark.slow
 def test_the_mode_is_found_along_the_valley_of_a_barely_determined_constraint(spindle_map):
     # On the simulated spindle Newton crawls along g-5's long curved valley (decrement
-    # about 1e-2 after its 50 steps; where it stopped moved with rounding). The trust
-    # region then reaches the mode: decrement under 1e-9, Hessian positive definite.
-    # A trust-region run stops after TRUST_RUN steps and Newton goes on from there
-    # (more Newton steps than one phase takes): on seed 0, 500 steps, then 9 Newton
-    # steps to the target.
+    # about 1e-2 after its 50 steps). The trust region then reaches the mode: decrement
+    # under 1e-12, Hessian positive definite. In the anchored coordinates the valley is
+    # nearly straight: on seed 0, 51 Newton and 37 trust-region steps, where the flat
+    # vector took a run of 500 trust-region steps (the most a run may take) and 70 Newton.
     import re
 
     from cspace_bayes import posterior
@@ -141,7 +140,7 @@ def test_the_mode_is_found_along_the_valley_of_a_barely_determined_constraint(sp
     message = result.mode.message
     steps = re.search(r"after (\d+) Newton steps and (\d+) trust", message)
     newton, trust = map(int, steps.groups())
-    assert newton > posterior.NEWTON_STEPS and 0 < trust <= posterior.TRUST_STEPS, message
+    assert newton > posterior.NEWTON_STEPS and 0 < trust < 100, message
     decrement = float(re.match(r"Newton decrement (\S+) after", message).group(1))
     assert decrement < posterior.NEWTON_DECREMENT and result.mode.success, message
     assert np.linalg.eigvalsh(result.mode.hessian).min() > 0
@@ -167,6 +166,33 @@ def test_the_trust_region_refuses_points_where_the_objective_is_not_finite():
     x, f, steps = _trust_region(objective, grad_hess, start, 0.01 * np.eye(2), 0.0, 200)
     np.testing.assert_allclose(np.asarray(x), [1.0, 1.0], atol=1e-8)
     assert f == pytest.approx(-2.0) and 0 < steps < 200
+
+
+def test_a_trust_region_run_that_scipy_cannot_finish_ends_at_its_best_point(monkeypatch):
+    # SciPy 1.18's trust-exact raises UnboundLocalError from its subproblem when every
+    # factorisation of one solve fails (seen on training scene 38, next to two surfaces
+    # made one). The run must end at the best point it evaluated, not raise.
+    import jax.numpy as jnp
+
+    from cspace_bayes import posterior
+
+    def objective(x):
+        return jnp.sum((x - 1.0) ** 2)
+
+    def grad_hess(x):
+        return np.asarray(jax.grad(objective)(x)), np.asarray(jax.hessian(objective)(x))
+
+    def failing(fun, u0, jac, hess, **options):
+        for u in (u0, u0 + 0.5, u0 + 5.0):  # the second is the best of the three
+            fun(u), jac(u), hess(u)
+        raise UnboundLocalError("cannot access local variable 'p'")
+
+    monkeypatch.setattr(posterior, "minimize", failing)
+    start = jnp.array([0.0, 0.0])
+    x, f, steps = posterior._trust_region(objective, grad_hess, start, 2 * np.eye(2), 0.0, 50)
+    scale = 1 / np.sqrt(2.0)  # u is in coordinates scaled by the Hessian's root
+    np.testing.assert_allclose(np.asarray(x), [0.5 * scale] * 2, rtol=1e-12)
+    assert f == pytest.approx(float(objective(x))) and steps == 3
 
 
 def test_map_warns_when_the_mode_search_stops_before_the_mode(monkeypatch):
@@ -389,3 +415,46 @@ def test_a_parts_own_length_scale_bounds_what_the_data_leave_open():
     attrs = result.posterior["posterior"].attrs
     assert attrs["body_length_scale"] == attrs["environment_length_scale"] == 0.1
     assert "0.1 m for the body's features, 0.1 m for the environment's" in attrs["prior"]
+
+
+def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
+    # The mode search steps in the anchored coordinates: b = s + g_k(q̄_k; c, d, α). Its
+    # gradient and Hessian there come from the flat vector's by the chain rule with the
+    # map's own second derivatives; they must be those of the objective composed with
+    # the map, also away from the mode (where the second-derivative term matters).
+    import jax.numpy as jnp
+
+    from cspace_bayes.anchors import from_anchored, make_anchors, to_anchored
+    from cspace_bayes.likelihood import constraint_params
+    from cspace_bayes.posterior import (
+        _anchor_chain,
+        _objective,
+        _objective_grad_hess,
+        initial_flat,
+    )
+
+    problem = small_data(2, n=40)
+    layout = make_layout(problem)
+    anchors = make_anchors(layout)
+    assert anchors.anchor_of == (0, 1)  # each edge at its one constraint's samples
+    flat = initial_flat(layout, np.r_[FLOOR, WALL].reshape(2, 5), 1.0) + 0.05
+    y = jnp.asarray(to_anchored(layout, anchors, flat))
+    np.testing.assert_allclose(np.asarray(from_anchored(layout, anchors, y)), flat, atol=1e-15)
+    # s = −φ_k(q̄_k): minus the anchor constraint's residual at its samples' mean
+    params = constraint_params(layout, jnp.asarray(flat))
+    for e, k in enumerate(anchors.anchor_of):
+        residual = float(layout.models[k].phi(anchors.anchor_q[e], params[k]))
+        assert float(y[layout.offset_index[e]]) == pytest.approx(-residual, abs=1e-15)
+
+    g, h = _objective_grad_hess(jnp.asarray(flat), layout, 1.0)
+    jac, curvature = _anchor_chain(layout, anchors, y, g)
+    jac = np.asarray(jac)
+
+    def composed(v):
+        return _objective(from_anchored(layout, anchors, v), layout, 1.0)
+
+    np.testing.assert_allclose(jac.T @ np.asarray(g), jax.grad(composed)(y), rtol=1e-9, atol=1e-6)
+    expected = np.asarray(jax.hessian(composed)(y))
+    got = jac.T @ np.asarray(h) @ jac + np.asarray(curvature)
+    np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-6 * np.abs(expected).max())
+    assert np.abs(np.asarray(curvature)).max() > 1e-3 * np.abs(expected).max()

@@ -285,6 +285,7 @@ def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
     scale = vectors / np.sqrt(values)
     x0 = np.asarray(x)
     memory = {}
+    best = [np.inf, np.zeros_like(x0), 0]  # objective, point, evaluations
 
     def evaluate(u):
         key = u.tobytes()
@@ -297,16 +298,26 @@ def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
                 f, g, h = np.inf, np.zeros_like(u), np.eye(len(u))
             memory.clear()
             memory[key] = f, g, h
+            best[2] += 1
+            if f < best[0]:
+                best[:2] = f, np.array(u)
         return memory[key]
 
-    result = minimize(
-        lambda u: evaluate(u)[0],
-        np.zeros_like(x0),
-        jac=lambda u: evaluate(u)[1],
-        hess=lambda u: evaluate(u)[2],
-        method="trust-exact",
-        options={"gtol": 1e-10, "maxiter": max_steps},
-    )
+    try:
+        result = minimize(
+            lambda u: evaluate(u)[0],
+            np.zeros_like(x0),
+            jac=lambda u: evaluate(u)[1],
+            hess=lambda u: evaluate(u)[2],
+            method="trust-exact",
+            options={"gtol": 1e-10, "maxiter": max_steps},
+        )
+    except UnboundLocalError:
+        # SciPy's trust-exact subproblem (1.18) returns a step it never set when every
+        # factorisation of one solve fails (a Hessian of curvatures 1e22 and more, next
+        # to two surfaces made one): the run ends at the best point it evaluated.
+        f, u, evaluations = best
+        return jnp.asarray(x0 + scale @ u), float(f), evaluations
     return jnp.asarray(x0 + scale @ result.x), float(result.fun), int(result.nit)
 
 
@@ -430,11 +441,11 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
             memory[key] = jac.T @ g, jac.T @ np.asarray(h) @ jac + np.asarray(curvature)
         return memory[key]
 
-    x = jnp.asarray(to_anchored(layout, anchors, np.concatenate([result.x, tail])))
-    f = float(value(x))
+    y = jnp.asarray(to_anchored(layout, anchors, np.concatenate([result.x, tail])))
+    f = float(value(y))
     newton = trust = runs = 0
     while True:
-        x, f, decrement, steps = _newton(value, grad_hess, x, f, floor, NEWTON_STEPS)
+        y, f, decrement, steps = _newton(value, grad_hess, y, f, floor, NEWTON_STEPS)
         newton += steps
         if decrement < NEWTON_DECREMENT or trust >= TRUST_STEPS:
             break
@@ -443,12 +454,12 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
         # that goes on crawling is stopped after TRUST_RUN steps. Newton, from where
         # either stopped, often converges at once.
         candidate, f_new, steps = _trust_region(
-            value, grad_hess, x, grad_hess(x)[1], floor, min(TRUST_RUN, TRUST_STEPS - trust)
+            value, grad_hess, y, grad_hess(y)[1], floor, min(TRUST_RUN, TRUST_STEPS - trust)
         )
         trust, runs = trust + max(steps, 1), runs + 1
         if not f_new < f:
             break
-        x, f = candidate, f_new
+        y, f = candidate, f_new
     message = f"Newton decrement {decrement:.2e} after {newton} Newton steps"
     if runs:
         message += f" and {trust} trust-region steps in {runs} run{'s' * (runs > 1)}"
@@ -459,7 +470,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
             f" (not the {NEWTON_DECREMENT:.0e} aimed for; "
             f"{'' if converged else 'not '}below {FOUND_DECREMENT:.0e}: {verdict})"
         )
-    flat = _from_anchored_jit(layout, anchors, x)
+    flat = _from_anchored_jit(layout, anchors, y)
     return Mode(
         flat=np.asarray(flat),
         hessian=np.asarray(_objective_grad_hess(flat, layout, length_scale)[1]),

@@ -5,7 +5,7 @@ with the normal angle :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w`: each li
 exactly one normal within a quarter-turn of the mode's :math:`\alpha_0`, so the sign
 symmetry :math:`(b, e, f) \to (-b, -e, -f)` cannot split the chains, and the uniform prior
 on lines becomes the density :math:`\propto 1 - \tanh^2 w`. The edge's offset is taken
-at an anchor (:class:`.Frame`): :math:`b = s + g_k(\bar q_k)`, where
+at an anchor (:class:`.Frame`, :mod:`cspace_bayes.anchors`): :math:`b = s + g_k(\bar q_k)`, where
 :math:`\varphi_k = g_k - b` is the edge's constraint with the most samples and
 :math:`\bar q_k` their mean configuration, so :math:`s = -\varphi_k(\bar q_k)`, what the
 data fix best, nearly apart from the vertex and the normal. NUTS samples
