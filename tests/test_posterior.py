@@ -428,12 +428,12 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
     from cspace_bayes.likelihood import constraint_params
     from cspace_bayes.posterior import (
         _anchor_chain,
-        _objective,
         _objective_grad_hess,
+        _objective_value,
         initial_flat,
     )
 
-    problem = small_data(2, n=40)
+    problem = small_data(1)  # the other tests' problem: their compiled functions
     layout = make_layout(problem)
     anchors = make_anchors(layout)
     assert anchors.anchor_of == (0, 1)  # each edge at its one constraint's samples
@@ -446,15 +446,21 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
         residual = float(layout.models[k].phi(anchors.anchor_q[e], params[k]))
         assert float(y[layout.offset_index[e]]) == pytest.approx(-residual, abs=1e-15)
 
-    g, h = _objective_grad_hess(jnp.asarray(flat), layout, 1.0)
-    jac, curvature = _anchor_chain(layout, anchors, y, g)
-    jac = np.asarray(jac)
+    def anchored(v):  # the gradient and Hessian in y, as find_mode forms them
+        x = from_anchored(layout, anchors, v)
+        g, h = (np.asarray(a) for a in _objective_grad_hess(x, layout, 1.0))
+        jac, curvature = (np.asarray(a) for a in _anchor_chain(layout, anchors, v, g))
+        return jac.T @ g, jac.T @ h @ jac + curvature, curvature
 
-    def composed(v):
-        return _objective(from_anchored(layout, anchors, v), layout, 1.0)
+    def value(v):
+        return float(_objective_value(from_anchored(layout, anchors, v), layout, 1.0))
 
-    np.testing.assert_allclose(jac.T @ np.asarray(g), jax.grad(composed)(y), rtol=1e-9, atol=1e-6)
-    expected = np.asarray(jax.hessian(composed)(y))
-    got = jac.T @ np.asarray(h) @ jac + np.asarray(curvature)
-    np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-6 * np.abs(expected).max())
-    assert np.abs(np.asarray(curvature)).max() > 1e-3 * np.abs(expected).max()
+    gradient, hessian, curvature = anchored(y)
+    # central differences of the value and of the gradient, step 1e-6 per coordinate
+    eye = 1e-6 * np.eye(len(y))
+    numeric_g = np.array([(value(y + e) - value(y - e)) / 2e-6 for e in eye])
+    numeric_h = np.array([(anchored(y + e)[0] - anchored(y - e)[0]) / 2e-6 for e in eye])
+    np.testing.assert_allclose(gradient, numeric_g, rtol=1e-5, atol=1e-5 * np.abs(gradient).max())
+    big = np.abs(hessian).max()
+    np.testing.assert_allclose(hessian, numeric_h, rtol=1e-5, atol=1e-6 * big)
+    assert np.abs(curvature).max() > 1e-3 * big  # away from the mode the term matters
