@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cspace_bayes.anchors import anchor_offsets, make_anchors
+from cspace_bayes.anchors import Anchors, from_anchored, make_anchors, to_anchored
 from cspace_bayes.likelihood import Layout
 from cspace_bayes.posterior import Mode, log_posterior
 
@@ -50,16 +50,24 @@ class Frame:
     """
 
     alpha0: jax.Array  # (edges,)
-    anchor_q: jax.Array  # (edges, 4)
-    anchor_of: tuple[int, ...] = dataclasses.field(metadata={"static": True})
+    anchors: Anchors
+
+    @property
+    def anchor_of(self) -> tuple[int, ...]:
+        """Each edge's anchor constraint (-1: none, b itself)."""
+        return self.anchors.anchor_of
+
+    @property
+    def anchor_q(self):
+        """Each edge's anchor configuration, (edges, 4)."""
+        return self.anchors.anchor_q
 
 
 def make_frame(layout: Layout, alpha0, anchored: bool = True) -> Frame:
     """The frame of ``layout`` with the mode's normal angles ``alpha0`` and the anchors
     of :func:`~cspace_bayes.anchors.make_anchors` (none with ``anchored`` false: the
     offset b itself is the coordinate, for comparison)."""
-    anchors = make_anchors(layout, anchored)
-    return Frame(jnp.asarray(alpha0), anchors.anchor_q, anchors.anchor_of)
+    return Frame(jnp.asarray(alpha0), make_anchors(layout, anchored))
 
 
 def moving_constraints(layout: Layout, frame: Frame, features) -> list[int]:
@@ -90,12 +98,9 @@ class Coordinates(NamedTuple):
 
 
 def flat_from_y(layout: Layout, y, frame: Frame):
-    nv = len(layout.vertices)
-    edge = y[2 * nv :].reshape(-1, 2)
-    alpha = frame.alpha0 + 0.5 * math.pi * jnp.tanh(edge[:, 1])
-    vertex_cd = y[: 2 * nv].reshape(nv, 2)
-    b = edge[:, 0] + anchor_offsets(layout, frame, vertex_cd, alpha)
-    return layout.join(vertex_cd, b, alpha)
+    angles = layout.angle_index
+    alpha = frame.alpha0 + 0.5 * math.pi * jnp.tanh(y[angles])
+    return from_anchored(layout, frame.anchors, y.at[angles].set(alpha))
 
 
 def log_jacobian(layout: Layout, y):
@@ -131,16 +136,15 @@ def coordinates(layout: Layout, mode: Mode, anchored: bool = True) -> Coordinate
     y` (from JAX, small), give :math:`H_y = J^\top H_{\tilde y} J`, exact where the
     gradient vanishes (the term of the map's second derivatives is the gradient's).
     """
-    vertex_cd, _, alpha0 = layout.split(jnp.asarray(mode.flat))
+    _, _, alpha0 = layout.split(jnp.asarray(mode.flat))
     frame = make_frame(layout, alpha0, anchored)
     angles = layout.angle_index
     scale = np.ones(layout.size)
     scale[angles] = 0.5 * math.pi
     hessian = scale[:, None] * np.asarray(mode.hessian, dtype=np.float64) * scale[None, :]
     hessian[angles, angles] += 2.0
-    y0 = np.asarray(mode.flat, dtype=np.float64).copy()
+    y0 = to_anchored(layout, frame.anchors, mode.flat)
     y0[angles] = 0.0
-    y0[layout.offset_index] -= np.asarray(anchor_offsets(layout, frame, vertex_cd, alpha0))
 
     def unanchored(y):  # y -> (c, d; b, w)
         return flat_from_y(layout, y, frame).at[angles].set(y[angles])
