@@ -50,13 +50,15 @@ def _shared(tmp_path_factory, worker_id, name, make):
 def _shared_compilation_cache(tmp_path_factory, worker_id):
     """The workers share JAX's persistent compilation cache for this run (a fresh folder
     each run): a function that both compile with the same shapes is compiled once, which
-    takes about a tenth off the suite (docs/lab/2026-12-17-redesign.md)."""
+    takes about a tenth off the suite (docs/lab/2026-12-17-redesign.md). Every compilation
+    of 0.1 s or more is shared: with 0.5 s, four of the slowest files took 223 s instead of
+    204 s (docs/lab/2026-12-18-session-27.md)."""
     import jax
 
     if worker_id != "master":
         root = tmp_path_factory.getbasetemp().parent / "jax-cache"
         jax.config.update("jax_compilation_cache_dir", str(root))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     yield
 
 
