@@ -24,9 +24,11 @@ from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, add_xla_flag  # (the packa
 # Two CPU devices, as the command line sets up on this machine, so that NUTS's default
 # chain method spreads the chains over them (JAX reads this once, when it starts).
 add_xla_flag(DEVICE_COUNT_FLAG, "2")
-# XLA's backend (LLVM) optimisation at level 1 is the package's own setting
-# (cspace_bayes.xla_flags.tune_cpu); with it, test_sampling and test_robust took 1 min
-# 33 s instead of 1 min 57 s (docs/lab/2026-12-18-session-24.md).
+# The tests compile far more programs than they run long: with XLA's backend (LLVM)
+# optimisation at level 1 instead of the default, test_sampling and test_robust took
+# 1 min 33 s instead of 1 min 57 s, one run after the other (docs/lab/2026-12-18-session-24.md).
+# IEEE arithmetic is kept at every level (XLA's fast math is off by default).
+add_xla_flag("--xla_backend_optimization_level", "1")
 
 
 def _shared(tmp_path_factory, worker_id, name, make):

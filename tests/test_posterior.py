@@ -424,9 +424,14 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
     # the map, also away from the mode (where the second-derivative term matters).
     import jax.numpy as jnp
 
-    from cspace_bayes.anchors import anchor_chain, from_anchored, make_anchors, to_anchored
+    from cspace_bayes.anchors import from_anchored, make_anchors, to_anchored
     from cspace_bayes.likelihood import constraint_params
-    from cspace_bayes.posterior import _objective_grad_hess, _objective_value, initial_flat
+    from cspace_bayes.posterior import (
+        _anchor_chain,
+        _objective_grad_hess,
+        _objective_value,
+        initial_flat,
+    )
 
     problem = small_data(1)  # the other tests' problem: their compiled functions
     layout = make_layout(problem)
@@ -444,8 +449,7 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
     def anchored(v):  # the gradient and Hessian in y, as find_mode forms them
         x = from_anchored(layout, anchors, v)
         g, h = (np.asarray(a) for a in _objective_grad_hess(x, layout, 1.0))
-        flat, jac, curvature = anchor_chain(layout, anchors, v, g)
-        np.testing.assert_allclose(flat, np.asarray(x), rtol=0, atol=1e-15)
+        jac, curvature = (np.asarray(a) for a in _anchor_chain(layout, anchors, v, g))
         return jac.T @ g, jac.T @ h @ jac + curvature, curvature
 
     def value(v):

@@ -7,14 +7,7 @@ import sys
 import jaxlib
 import pytest
 
-from cspace_bayes.xla_flags import (
-    DEVICE_COUNT_FLAG,
-    OPT_LEVEL,
-    OPT_LEVEL_FLAG,
-    TUNED_JAXLIB,
-    YNN_FUSION_FLAG,
-    add_xla_flag,
-)
+from cspace_bayes.xla_flags import DEVICE_COUNT_FLAG, TUNED_JAXLIB, YNN_FUSION_FLAG, add_xla_flag
 
 
 def _run(code: str, xla_flags: str | None = None) -> str:
@@ -37,16 +30,15 @@ def test_import_keeps_ynnpack_to_dots_on_a_measured_jaxlib():
     assert float(total) == 3.0  # XLA accepted the flag
     tuned = tuple(int(p) for p in jaxlib.__version__.split(".")[:2]) in TUNED_JAXLIB
     assert (f"{YNN_FUSION_FLAG}=dot" in flags) == tuned
-    assert (f"{OPT_LEVEL_FLAG}={OPT_LEVEL}" in flags) == tuned
 
 
 @pytest.mark.slow
 def test_a_flag_the_user_set_is_left_alone():
     out = _run(
         "import os, cspace_bayes; print(os.environ['XLA_FLAGS'])",
-        xla_flags=f"{YNN_FUSION_FLAG}=dot,reduce {OPT_LEVEL_FLAG}=3",
+        xla_flags=f"{YNN_FUSION_FLAG}=dot,reduce",
     )
-    assert out == f"{YNN_FUSION_FLAG}=dot,reduce {OPT_LEVEL_FLAG}=3"
+    assert out == f"{YNN_FUSION_FLAG}=dot,reduce"
 
 
 @pytest.mark.slow

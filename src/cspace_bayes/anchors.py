@@ -26,7 +26,6 @@ its Jacobian determinant is 1. An edge whose constraints have no samples keeps
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -34,14 +33,7 @@ import numpy as np
 
 from cspace_bayes.likelihood import Layout
 
-__all__ = [
-    "Anchors",
-    "anchor_chain",
-    "anchor_offsets",
-    "from_anchored",
-    "make_anchors",
-    "to_anchored",
-]
+__all__ = ["Anchors", "anchor_offsets", "from_anchored", "make_anchors", "to_anchored"]
 
 
 @jax.tree_util.register_dataclass
@@ -127,60 +119,3 @@ def to_anchored(layout: Layout, anchors: Anchors, flat) -> np.ndarray:
     y = flat.copy()
     y[layout.offset_index] -= np.asarray(anchor_offsets(layout, anchors, vertex_cd, alpha))
     return y
-
-
-def _edge_offset(phi, q, v):
-    r""":math:`g_k(\bar q_k; c, d, \alpha)` of one edge, ``v = (c, d, α)``."""
-    return phi(q, jnp.stack([0.0, v[0], v[1], jnp.cos(v[2]), jnp.sin(v[2])]))
-
-
-@functools.partial(jax.jit, static_argnums=0)
-def _edge_offset_derivatives(phi, q, v):
-    """The offset of one edge with its gradient and Hessian in ``v = (c, d, α)``:
-    compiled once per model, whatever the layout."""
-    return (
-        _edge_offset(phi, q, v),
-        jax.grad(_edge_offset, argnums=2)(phi, q, v),
-        jax.hessian(_edge_offset, argnums=2)(phi, q, v),
-    )
-
-
-def anchor_chain(layout: Layout, anchors: Anchors, y, gradient=None):
-    r"""The flat vector x of the anchored one ``y`` (as :func:`from_anchored`), the
-    Jacobian :math:`J = \partial x/\partial y` and, given the flat vector's gradient
-    ``gradient`` g, the term :math:`\sum_i g_i \nabla^2_y x_i`; all NumPy arrays.
-
-    With them :math:`\nabla_y = J^\top g` and
-    :math:`\nabla^2_y = J^\top H J + \sum_i g_i \nabla^2_y x_i`. Only b depends on
-    other coordinates, each edge's on its own (c, d, α), so each edge's three-number
-    map is differentiated apart, by a function compiled once per model rather than
-    once per layout.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from cspace_bayes.problem import make_layout
-    >>> from cspace_bayes.simulate import example_problem
-    >>> layout = make_layout(example_problem())
-    >>> anchors = make_anchors(layout)
-    >>> y = np.linspace(0.1, 0.9, layout.size)
-    >>> flat, jac, _ = anchor_chain(layout, anchors, y)
-    >>> bool(np.allclose(flat, from_anchored(layout, anchors, y), rtol=0, atol=1e-15))
-    True
-    """
-    y = np.asarray(y, dtype=np.float64)
-    flat, jac = y.copy(), np.eye(y.size)
-    curvature = np.zeros((y.size, y.size)) if gradient is not None else None
-    anchor_q = np.asarray(anchors.anchor_q)
-    for e, k in enumerate(anchors.anchor_of):
-        if k < 0:
-            continue
-        v = layout.vertex_of[k]
-        row = layout.offset_index[e]
-        index = np.array([2 * v, 2 * v + 1, layout.angle_index[e]])
-        value, grad, hess = _edge_offset_derivatives(layout.models[k].phi, anchor_q[e], y[index])
-        flat[row] += float(value)
-        jac[row, index] = np.asarray(grad)
-        if curvature is not None:
-            curvature[np.ix_(index, index)] += gradient[row] * np.asarray(hess)
-    return flat, jac, curvature

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
-from cspace_bayes.anchors import anchor_chain, make_anchors, to_anchored
+from cspace_bayes.anchors import Anchors, from_anchored, make_anchors, to_anchored
 from cspace_bayes.likelihood import (
     Layout,
     constraint_params,
@@ -195,6 +195,21 @@ def _gradient_and_hessian(flat, layout: Layout, length_scale):
 
 
 _objective_grad_hess = jax.jit(_gradient_and_hessian, static_argnums=2)
+
+_from_anchored_jit = jax.jit(from_anchored)
+
+
+@jax.jit
+def _anchor_chain(layout: Layout, anchors: Anchors, y, gradient):
+    r"""What carries the flat vector's gradient g and Hessian H to the anchored
+    coordinates y (:mod:`cspace_bayes.anchors`): :math:`J = \partial x/\partial y` and
+    :math:`\sum_i g_i \nabla^2_y x_i`, so that :math:`\nabla_y = J^\top g` and
+    :math:`\nabla^2_y = J^\top H J + \sum_i g_i \nabla^2_y x_i`. Small: the map alone,
+    not the likelihood, is differentiated."""
+    jac = jax.jacfwd(from_anchored, argnums=2)(layout, anchors, y)
+    curvature = jax.hessian(lambda v: jnp.dot(gradient, from_anchored(layout, anchors, v)))(y)
+    return jac, curvature
+
 
 #: Newton steps per phase, and the Newton decrement gᵀH⁻¹g/2 (in units of log
 #: density) that the search aims for: the remaining offset is then about 1e-6
@@ -408,9 +423,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     anchors = make_anchors(layout)
 
     def value(y):
-        return _objective_value(
-            jnp.asarray(anchor_chain(layout, anchors, y)[0]), layout, length_scale
-        )
+        return _objective_value(_from_anchored_jit(layout, anchors, y), layout, length_scale)
 
     memory = {}
 
@@ -419,11 +432,13 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
         # Hessian of the same point one after the other.
         key = np.asarray(y).tobytes()
         if key not in memory:
-            flat = jnp.asarray(anchor_chain(layout, anchors, y)[0])
-            g, h = (np.asarray(a) for a in _objective_grad_hess(flat, layout, length_scale))
-            _, jac, curvature = anchor_chain(layout, anchors, y, g)
+            y = jnp.asarray(y)
+            flat = _from_anchored_jit(layout, anchors, y)
+            g, h = _objective_grad_hess(flat, layout, length_scale)
+            jac, curvature = _anchor_chain(layout, anchors, y, g)
+            jac, g = np.asarray(jac), np.asarray(g)
             memory.clear()
-            memory[key] = jac.T @ g, jac.T @ h @ jac + curvature
+            memory[key] = jac.T @ g, jac.T @ np.asarray(h) @ jac + np.asarray(curvature)
         return memory[key]
 
     y = jnp.asarray(to_anchored(layout, anchors, np.concatenate([result.x, tail])))
@@ -455,7 +470,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
             f" (not the {NEWTON_DECREMENT:.0e} aimed for; "
             f"{'' if converged else 'not '}below {FOUND_DECREMENT:.0e}: {verdict})"
         )
-    flat = jnp.asarray(anchor_chain(layout, anchors, y)[0])
+    flat = _from_anchored_jit(layout, anchors, y)
     return Mode(
         flat=np.asarray(flat),
         hessian=np.asarray(_objective_grad_hess(flat, layout, length_scale)[1]),

@@ -10,14 +10,6 @@ fusions of elementwise and reduction operations made the gradient of the
 likelihood of the simulated spindle task (6282 contact samples, 4 chains
 vectorised) 2.5-3 times slower than XLA's own loops (``docs/lab/2026-12-model-record.md``,
 "Speed"). :func:`tune_cpu` keeps YNNPACK for matrix products only.
-
-The library compiles many programs, each run a few hundred to a few thousand times,
-so XLA's backend (LLVM) optimisation at level 1 instead of its default pays: on the
-simulated spindle the map fit's command took 40-43 s instead of 48-55 s with an empty
-compilation cache and no longer with a full one, and the default NUTS fit 194 s
-instead of 207 s cold and 153 s instead of 166 s warm (``docs/lab/2026-12-18-session-27.md``).
-IEEE arithmetic is kept at every level (XLA's fast math is off by default); the map
-estimates moved by under 1e-6 of their sds.
 """
 
 from __future__ import annotations
@@ -26,8 +18,6 @@ import os
 
 __all__ = [
     "DEVICE_COUNT_FLAG",
-    "OPT_LEVEL",
-    "OPT_LEVEL_FLAG",
     "YNN_FUSION_FLAG",
     "add_xla_flag",
     "cores",
@@ -38,15 +28,10 @@ __all__ = [
 #: The flag that selects which operations XLA hands to YNNPACK on the CPU.
 YNN_FUSION_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
 
-#: The flag that sets XLA's backend (LLVM) optimisation level, and the level set.
-OPT_LEVEL_FLAG = "--xla_backend_optimization_level"
-OPT_LEVEL = "1"
-
 #: The flag that sets how many CPU devices JAX makes (one, unless told).
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 
-#: jaxlib versions (major, minor) where :data:`YNN_FUSION_FLAG` exists and where both
-#: it and :data:`OPT_LEVEL` were measured.
+#: jaxlib versions (major, minor) where :data:`YNN_FUSION_FLAG` exists and was measured.
 TUNED_JAXLIB = ((0, 12),)
 
 
@@ -82,20 +67,18 @@ def add_xla_flag(name: str, value: str) -> bool:
 
 
 def tune_cpu() -> bool:
-    """Keep YNNPACK for matrix products only and set XLA's backend optimisation to
-    :data:`OPT_LEVEL` (see the module's note); returns whether either was set.
+    """Keep YNNPACK for matrix products only (see the module's note); returns whether set.
 
-    A flag is left as it is when the user's ``XLA_FLAGS`` names it already; nothing is
-    changed when JAX's backend has started or on a jaxlib version where the flags were
-    not measured.
+    Nothing is changed when the user's ``XLA_FLAGS`` names the flag already, when
+    JAX's backend has started, or on a jaxlib version where the flag was not
+    measured.
     """
     import jaxlib
 
     version = tuple(int(part) for part in jaxlib.__version__.split(".")[:2])
     if version not in TUNED_JAXLIB:
         return False
-    fusion = add_xla_flag(YNN_FUSION_FLAG, "dot")
-    return add_xla_flag(OPT_LEVEL_FLAG, OPT_LEVEL) or fusion
+    return add_xla_flag(YNN_FUSION_FLAG, "dot")
 
 
 def cores() -> int:
