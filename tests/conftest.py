@@ -52,13 +52,18 @@ def _shared_compilation_cache(tmp_path_factory, worker_id):
     each run): a function that both compile with the same shapes is compiled once, which
     takes about a tenth off the suite (docs/lab/2026-12-17-redesign.md). Every compilation
     of 0.1 s or more is shared: with 0.5 s, four of the slowest files took 223 s instead of
-    204 s (docs/lab/2026-12-18-session-27.md)."""
+    204 s. The processes that tests start read and write it too, through JAX's own
+    environment variables: test_calibration, test_cli, test_xla_flags and test_end_to_end
+    took 132-166 s instead of 184-189 s (docs/lab/2026-12-18-session-27.md)."""
     import jax
 
     if worker_id != "master":
         root = tmp_path_factory.getbasetemp().parent / "jax-cache"
         jax.config.update("jax_compilation_cache_dir", str(root))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+        # and the processes that tests start (the command line, calibrate's workers)
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = str(root)
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.1"
     yield
 
 
