@@ -428,6 +428,7 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
     from cspace_bayes.likelihood import constraint_params
     from cspace_bayes.posterior import (
         _anchor_chain,
+        _anchored_grad_hess,
         _objective_grad_hess,
         _objective_value,
         initial_flat,
@@ -446,20 +447,25 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
         residual = float(layout.models[k].phi(anchors.anchor_q[e], params[k]))
         assert float(y[layout.offset_index[e]]) == pytest.approx(-residual, abs=1e-15)
 
-    def anchored(v):  # the gradient and Hessian in y, as find_mode forms them
-        x = from_anchored(layout, anchors, v)
-        g, h = (np.asarray(a) for a in _objective_grad_hess(x, layout, 1.0))
-        jac, curvature = (np.asarray(a) for a in _anchor_chain(layout, anchors, v, g))
-        return jac.T @ g, jac.T @ h @ jac + curvature, curvature
-
     def value(v):
         return float(_objective_value(from_anchored(layout, anchors, v), layout, 1.0))
 
-    gradient, hessian, curvature = anchored(y)
+    gradient, hessian = _anchored_grad_hess(layout, anchors, y, 1.0)  # what find_mode uses
+    g = _objective_grad_hess(from_anchored(layout, anchors, y), layout, 1.0)[0]
+    curvature = np.asarray(_anchor_chain(layout, anchors, y, g)[1])
     # central differences of the value and of the gradient, step 1e-6 per coordinate
     eye = 1e-6 * np.eye(len(y))
     numeric_g = np.array([(value(y + e) - value(y - e)) / 2e-6 for e in eye])
-    numeric_h = np.array([(anchored(y + e)[0] - anchored(y - e)[0]) / 2e-6 for e in eye])
+    numeric_h = np.array(
+        [
+            (
+                _anchored_grad_hess(layout, anchors, y + e, 1.0)[0]
+                - _anchored_grad_hess(layout, anchors, y - e, 1.0)[0]
+            )
+            / 2e-6
+            for e in eye
+        ]
+    )
     np.testing.assert_allclose(gradient, numeric_g, rtol=1e-5, atol=1e-5 * np.abs(gradient).max())
     big = np.abs(hessian).max()
     np.testing.assert_allclose(hessian, numeric_h, rtol=1e-5, atol=1e-6 * big)

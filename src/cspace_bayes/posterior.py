@@ -211,6 +211,17 @@ def _anchor_chain(layout: Layout, anchors: Anchors, y, gradient):
     return jac, curvature
 
 
+def _anchored_grad_hess(layout: Layout, anchors: Anchors, y, length_scale):
+    """The gradient and Hessian of the negative log posterior in the anchored
+    coordinates ``y``, NumPy arrays: the flat vector's, carried by
+    :func:`_anchor_chain`. What :func:`find_mode` steps with."""
+    y = jnp.asarray(y)
+    g, h = _objective_grad_hess(_from_anchored_jit(layout, anchors, y), layout, length_scale)
+    jac, curvature = (np.asarray(a) for a in _anchor_chain(layout, anchors, y, g))
+    g = np.asarray(g)
+    return jac.T @ g, jac.T @ np.asarray(h) @ jac + curvature
+
+
 #: Newton steps per phase, and the Newton decrement gᵀH⁻¹g/2 (in units of log
 #: density) that the search aims for: the remaining offset is then about 1e-6
 #: posterior sd, and the point reached, and its Hessian, do not depend on rounding
@@ -432,13 +443,8 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
         # Hessian of the same point one after the other.
         key = np.asarray(y).tobytes()
         if key not in memory:
-            y = jnp.asarray(y)
-            flat = _from_anchored_jit(layout, anchors, y)
-            g, h = _objective_grad_hess(flat, layout, length_scale)
-            jac, curvature = _anchor_chain(layout, anchors, y, g)
-            jac, g = np.asarray(jac), np.asarray(g)
             memory.clear()
-            memory[key] = jac.T @ g, jac.T @ np.asarray(h) @ jac + np.asarray(curvature)
+            memory[key] = _anchored_grad_hess(layout, anchors, y, length_scale)
         return memory[key]
 
     y = jnp.asarray(to_anchored(layout, anchors, np.concatenate([result.x, tail])))
