@@ -55,17 +55,15 @@ def test_the_sampler_coordinates_hessian_is_the_one_jax_computes_in_them():
     ``jax.hessian`` of −log p(y) at the mode, on data whose constraints share features."""
     problem = three_data(1)
     layout, found = mode_of(problem)
-    coords = coordinates(layout, found, framed=range(len(layout.vertices)))  # (t, u) too
+    coords = coordinates(layout, found)
     frame = coords.frame
-    assert min(frame.anchors.vertex_ref) >= 0
     direct = jax.hessian(lambda y: -log_density_y(layout, y, frame, 1.0))(jnp.asarray(coords.y0))
     direct = np.asarray(direct)
     scale = np.abs(direct).max()
     np.testing.assert_allclose(coords.hessian, direct, rtol=1e-9, atol=1e-12 * scale)
     nv = len(layout.vertices)
     assert np.all(coords.y0[2 * nv + 1 :: 2] == 0.0)  # w = 0 at the mode
-    back = flat_from_y(layout, jnp.asarray(coords.y0), frame)
-    np.testing.assert_allclose(np.asarray(back), found.flat, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(coords.y0[: 2 * nv], found.flat[: 2 * nv])
 
 
 @pytest.mark.slow
@@ -97,9 +95,8 @@ def test_a_tube_is_loose_and_the_anchored_offset_takes_it_out():
 @pytest.mark.slow
 def test_an_edges_coordinate_is_its_anchors_offset_and_the_map_keeps_volume(rng):
     """s = −φ_k(q̄_k) for each edge's anchor k (the constraint on it with the most
-    samples, q̄_k their mean), the same flat vector as the plain map gives with b and
-    (c, d) in place of s and (t, u), and a Jacobian determinant of ±1 (no density term
-    is missing)."""
+    samples, q̄_k their mean), the same flat vector as the plain map gives with b in
+    place of s, and a Jacobian determinant of 1 (no density term is missing)."""
     problem = three_data(1)
     layout, found = mode_of(problem)
     nv = len(layout.vertices)
@@ -118,12 +115,11 @@ def test_an_edges_coordinate_is_its_anchors_offset_and_the_map_keeps_volume(rng)
         phi = layout.models[k].phi(frame.anchor_q[e], params[k])
         np.testing.assert_allclose(phi, -y[2 * nv + 2 * e], rtol=1e-12, atol=1e-15)
     plain = coordinates(layout, found, anchored=False).frame
-    y_plain = y.at[2 * nv :: 2].set(flat[2 * nv :: 2]).at[: 2 * nv].set(flat[: 2 * nv])
+    y_plain = y.at[2 * nv :: 2].set(flat[2 * nv :: 2])
     np.testing.assert_allclose(flat_from_y(layout, y_plain, plain), flat, rtol=1e-13)
     angles = np.arange(2 * nv + 1, layout.size, 2)
     jac = jax.jacfwd(lambda y: flat_from_y(layout, y, frame).at[angles].set(y[angles]))(y)
-    # each vertex placed relative to an edge is turned, not stretched: |det| = 1
-    np.testing.assert_allclose(abs(np.linalg.det(np.asarray(jac))), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(np.asarray(jac)), 1.0, rtol=1e-12)
 
 
 def test_a_constraint_moves_with_the_vertex_that_anchors_its_edge():
@@ -162,14 +158,12 @@ def test_where_the_laplace_approximation_holds_the_ratios_are_near_one():
 
 @pytest.mark.slow
 def test_the_split_density_is_the_whole_density_with_the_whole_gradient(rng):
-    """Two blocks (vertex j loose, placed relative to edge 10 as run_nuts places a loose
-    vertex): the density summed over the two layouts is the whole density, in value and
-    gradient; the loose kernel's conditional differs from it by a term constant in the
-    loose block."""
+    """Two blocks (vertex j loose): the density summed over the two layouts is the whole
+    density, in value and gradient; the loose kernel's conditional differs from it by a
+    term constant in the loose block."""
     problem = three_data(1)
     layout, found = mode_of(problem)
-    coords = coordinates(layout, found, framed=(1,))
-    assert coords.frame.anchors.vertex_ref[1] == layout.constraints.index("j-10")
+    coords = coordinates(layout, found)
     blocks, layouts, uses = split_blocks(layout, coords.frame, (1,))
     assert [layout.constraints[k] for k in uses] == ["j-10"]
     assert [g.label for g in layouts[1].groups] == ["66"]  # the groups of j-10's states
@@ -287,40 +281,6 @@ def test_the_loose_block_runs_on_its_conditional_in_numpyros_gibbs(rng):
     given_loose = {GIBBS_SITES_KWARG: {"z_loose": zs[1]}}
     value, _ = log_density(main_kernel.model, args, given_loose, {"z": zs[0]})
     np.testing.assert_allclose(value, whole, rtol=1e-12)  # the main block's: the whole
-
-
-class _Stop(Exception):
-    pass
-
-
-def test_run_nuts_places_the_loose_blocks_vertices_relative_to_their_edges(monkeypatch):
-    """run_nuts asks ``framed_vertices`` which of the loose block's vertices to frame (on
-    which edges; the rule is tested in test_anchors) and samples in the coordinates with
-    those framed; with one block, none is."""
-    import cspace_bayes.sampling.run as run_module
-
-    problem = three_data(1)
-    layout, found = mode_of(problem)
-    nv = len(layout.vertices)
-    calls, asked = [], []
-
-    def spy(layout, mode, anchored=True, framed=(), on_edges=None):
-        calls.append((anchored, tuple(framed), None if on_edges is None else tuple(on_edges)))
-        raise _Stop
-
-    def rule(layout, mode, loose):
-        asked.append(tuple(loose))
-        return [1], [0]
-
-    monkeypatch.setattr(run_module, "coordinates", spy)
-    monkeypatch.setattr(run_module._blocks, "framed_vertices", rule)
-    with pytest.raises(_Stop):
-        run_nuts(layout, found, 1.0, loose=(1, nv), seed=0, chains=1, draws=1, warmup=1)
-    assert asked == [(1, nv)] and calls == [(True, (1,), (0,))]
-    calls.clear()
-    with pytest.raises(_Stop):
-        run_nuts(layout, found, 1.0, loose=(), seed=0, chains=1, draws=1, warmup=1)
-    assert calls == [(True, (), None)] and asked == [(1, nv)]  # one block: no vertex framed
 
 
 def test_chains_are_spread_over_as_many_devices_as_share_them_evenly():

@@ -1,6 +1,6 @@
 r"""NUTS (numpyro) around the posterior mode, in whitened coordinates, in one block or two.
 
-The sampler's coordinates are :math:`y = (t, u \text{ per vertex}; s, w \text{ per edge})`
+The sampler's coordinates are :math:`y = (c, d \text{ per vertex}; s, w \text{ per edge})`
 with the normal angle :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w`: each line has
 exactly one normal within a quarter-turn of the mode's :math:`\alpha_0`, so the sign
 symmetry :math:`(b, e, f) \to (-b, -e, -f)` cannot split the chains, and the uniform prior
@@ -8,8 +8,7 @@ on lines becomes the density :math:`\propto 1 - \tanh^2 w`. The edge's offset is
 at an anchor (:class:`.Frame`, :mod:`cspace_bayes.anchors`): :math:`b = s + g_k(\bar q_k)`, where
 :math:`\varphi_k = g_k - b` is the edge's constraint with the most samples and
 :math:`\bar q_k` their mean configuration, so :math:`s = -\varphi_k(\bar q_k)`, what the
-data fix best, nearly apart from the vertex and the normal; a vertex is placed relative to
-an edge that it touches, by its lever arm t along the edge and its offset u across it. NUTS samples
+data fix best, nearly apart from the vertex and the normal. NUTS samples
 :math:`z` with :math:`y = y_0 + L z`, :math:`L L^\top` the inverse Hessian of
 :math:`-\log p(y)` at the mode (the Laplace covariance), so that the posterior is close
 to N(0, I) wherever the Laplace approximation holds.

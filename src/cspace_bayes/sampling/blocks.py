@@ -8,10 +8,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from cspace_bayes import posterior as _posterior
-from cspace_bayes.anchors import make_anchors, vertex_frame
 from cspace_bayes.likelihood import Layout
-from cspace_bayes.posterior import Mode
 from cspace_bayes.sampling.coordinates import (
     Coordinates,
     Frame,
@@ -21,7 +18,7 @@ from cspace_bayes.sampling.coordinates import (
 )
 from cspace_bayes.sampling.whitening import covariance
 
-__all__ = ["LOOSE_RATIO", "framed_vertices", "loose_features", "profile_ratios", "split_blocks"]
+__all__ = ["LOOSE_RATIO", "loose_features", "profile_ratios", "split_blocks"]
 
 #: A feature is loose when the log density one Laplace sd from the mode along one of
 #: its principal directions, in the plain coordinates (the offset b itself, not the
@@ -72,50 +69,6 @@ def loose_features(layout: Layout, coords: Coordinates, length_scale) -> tuple[i
     """
     ratios = profile_ratios(layout, coords, length_scale)
     return tuple(int(f) for f in np.flatnonzero(ratios > LOOSE_RATIO))
-
-
-def framed_vertices(layout: Layout, mode: Mode, loose) -> tuple[list[int], list[int]]:
-    r"""Which of the loose block's vertices the sampler places relative to an edge of the
-        loose block (:mod:`cspace_bayes.anchors`), and the edges it may use: ``(vertices,
-        edges)``, indices into ``layout.vertices`` and ``layout.edges``.
-
-        A vertex framed on edge e moves by :math:`r\,\deltalpha_e` when the edge turns by
-        :math:`\deltalpha_e` at fixed (t, u), r its distance from its origin o. That
-        straightens a tube where the vertex's own spread along the edge's normal ν is at
-        least as large as that swing, and ties a vertex that the data fix to a normal
-        that they do not where it is smaller. So a loose vertex is framed when, in the
-        Laplace approximation at the mode,
-
-        .. math::
-
-            \sqrt{
-    u^	op \Sigma_{vv}\,
-    u} \ \ge\ r\,\mathrm{sd}(lpha_e).
-
-        (On the simulated spindle: vertex 5 on g-5 2.07 and vertex c on c-15 1.86, framed;
-        on catalogue training scene 5, vertex c on c-7 0.06, not framed.)
-    """
-    nv = len(layout.vertices)
-    vertices = [f for f in loose if f < nv]
-    edges = [f - nv for f in loose if f >= nv]
-    anchors = make_anchors(layout, framed=vertices, on_edges=edges)
-    cov = _posterior.covariance(mode.hessian)  # of the flat vector
-    vertex_cd, _, alpha = layout.split(jnp.asarray(mode.flat))
-    kept = []
-    for v in vertices:
-        k = anchors.vertex_ref[v]
-        if k < 0:
-            continue
-        origin, normal = (np.asarray(a) for a in vertex_frame(layout, anchors, v, alpha))
-        slots = np.array(layout.vertex_slots(v))
-        spread = math.sqrt(float(normal @ cov[np.ix_(slots, slots)] @ normal))
-        angle = layout.angle_index[layout.edge_of[k]]
-        swing = float(np.linalg.norm(np.asarray(vertex_cd[v]) - origin)) * math.sqrt(
-            float(cov[angle, angle])
-        )
-        if spread >= swing:
-            kept.append(v)
-    return kept, edges
 
 
 def split_blocks(layout: Layout, frame: Frame, loose: tuple[int, ...]):

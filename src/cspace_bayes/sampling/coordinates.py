@@ -3,12 +3,11 @@ offset taken at an anchor, and the mode and its Hessian in them.
 
 .. math::
 
-    y = (t, u \text{ per vertex}; s, w \text{ per edge}), \qquad
+    y = (c, d \text{ per vertex}; s, w \text{ per edge}), \qquad
     \alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w, \qquad b = s + g_k(\bar q_k)
 
-(:class:`Frame`; each vertex's (t, u) and each edge's s as in
-:mod:`cspace_bayes.anchors`). The map from y to the flat vector has Jacobian
-determinant :math:`\pm\prod (\pi/2)(1 - \tanh^2 w)`.
+(:class:`Frame`). The map from y to the flat vector has Jacobian determinant
+:math:`\prod (\pi/2)(1 - \tanh^2 w)`.
 """
 
 from __future__ import annotations
@@ -21,13 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cspace_bayes.anchors import (
-    Anchors,
-    constraint_features,
-    from_anchored,
-    make_anchors,
-    to_anchored,
-)
+from cspace_bayes.anchors import Anchors, from_anchored, make_anchors, to_anchored
 from cspace_bayes.likelihood import Layout
 from cspace_bayes.posterior import Mode, log_posterior
 
@@ -53,9 +46,7 @@ class Frame:
     :math:`\alpha = \alpha_0 + \tfrac{\pi}{2}\tanh w` and the offset at its anchor
     (:mod:`cspace_bayes.anchors`: :math:`b = s + g_k(\bar q_k;\ c, d, \alpha)`, with
     k = ``anchor_of`` and :math:`\bar q_k` = ``anchor_q``), the coordinates in which
-    the mode search steps too. A vertex of the loose block is placed relative to an edge
-    of the loose block that it touches, by its (t, u) (the same module); the others
-    keep (c, d).
+    the mode search steps too.
     """
 
     alpha0: jax.Array  # (edges,)
@@ -72,28 +63,30 @@ class Frame:
         return self.anchors.anchor_q
 
 
-def make_frame(layout: Layout, alpha0, anchored: bool = True, framed=(), on_edges=None) -> Frame:
+def make_frame(layout: Layout, alpha0, anchored: bool = True) -> Frame:
     """The frame of ``layout`` with the mode's normal angles ``alpha0`` and the anchors
-    of :func:`~cspace_bayes.anchors.make_anchors`, the vertices ``framed`` placed
-    relative to one of the edges ``on_edges`` that they touch (none with ``anchored``
-    false: the offset b and (c, d) themselves are the coordinates, for comparison)."""
-    return Frame(jnp.asarray(alpha0), make_anchors(layout, anchored, framed, on_edges))
+    of :func:`~cspace_bayes.anchors.make_anchors` (none with ``anchored`` false: the
+    offset b itself is the coordinate, for comparison)."""
+    return Frame(jnp.asarray(alpha0), make_anchors(layout, anchored))
 
 
 def moving_constraints(layout: Layout, frame: Frame, features) -> list[int]:
     """The constraints whose parameters move with any of ``features`` (vertices first).
 
-    A constraint's parameters are its vertex's and its edge's; its edge's offset b moves
-    with the vertex of the edge's anchor as well, and a vertex placed relative to an
-    edge moves with that edge's normal
-    (:func:`~cspace_bayes.anchors.constraint_features`).
+    A constraint's parameters are its vertex's and its edge's, and its edge's offset b
+    moves with the vertex of the edge's anchor as well.
     """
     held = set(features)
-    return [
-        k
-        for k in range(len(layout.constraints))
-        if constraint_features(layout, frame.anchors, k) & held
-    ]
+    nv = len(layout.vertices)
+    uses = []
+    for k in range(len(layout.constraints)):
+        e = layout.edge_of[k]
+        mine = {layout.vertex_of[k], nv + e}
+        if frame.anchor_of[e] >= 0:
+            mine.add(layout.vertex_of[frame.anchor_of[e]])
+        if mine & held:
+            uses.append(k)
+    return uses
 
 
 class Coordinates(NamedTuple):
@@ -126,13 +119,10 @@ log_density_jit = jax.jit(log_density_y, static_argnums=3)
 log_density_rows = jax.jit(jax.vmap(log_density_y, (None, 0, None, None)), static_argnums=3)
 
 
-def coordinates(
-    layout: Layout, mode: Mode, anchored: bool = True, framed=(), on_edges=None
-) -> Coordinates:
+def coordinates(layout: Layout, mode: Mode, anchored: bool = True) -> Coordinates:
     r"""The mode in the sampler's coordinates (``w = 0`` there) and the Hessian there.
 
-    ``anchored``: whether the edges' offsets are taken at their anchors; ``framed``
-    which vertices are placed relative to one of the edges ``on_edges`` (:class:`Frame`,
+    ``anchored``: whether the edges' offsets are taken at their anchors (:class:`Frame`,
     :func:`make_frame`).
 
     The Hessian of :math:`-\log p(y)` follows from the mode's own (of the flat vector,
@@ -147,7 +137,7 @@ def coordinates(
     gradient vanishes (the term of the map's second derivatives is the gradient's).
     """
     _, _, alpha0 = layout.split(jnp.asarray(mode.flat))
-    frame = make_frame(layout, alpha0, anchored, framed, on_edges)
+    frame = make_frame(layout, alpha0, anchored)
     angles = layout.angle_index
     scale = np.ones(layout.size)
     scale[angles] = 0.5 * math.pi

@@ -99,19 +99,15 @@ def run_nuts(
     """
     if chain_method not in CHAIN_METHODS:
         raise ValueError(f"chain_method must be one of {CHAIN_METHODS}, not {chain_method!r}")
+    coords = coordinates(layout, mode)
     if loose is None:
         plain = coordinates(layout, mode, anchored=False)
         loose = _blocks.loose_features(layout, plain, length_scale)
     loose = tuple(loose)
     every = len(layout.vertices) + len(layout.edges)
     if loose and len(loose) < every:
-        # loose vertices placed relative to the loose block's edges where that
-        # straightens their tubes (_blocks.framed_vertices)
-        framed, on_edges = _blocks.framed_vertices(layout, mode, loose)
-        coords = coordinates(layout, mode, framed=framed, on_edges=on_edges)
         blocks, layouts, uses = _blocks.split_blocks(layout, coords.frame, loose)
     else:
-        coords = coordinates(layout, mode)
         loose, uses = (), []
         blocks, layouts = (np.arange(layout.size),), (layout,)
     white = whitening(coords, blocks, length_scale)
