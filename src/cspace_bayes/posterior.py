@@ -199,6 +199,21 @@ _objective_grad_hess = jax.jit(_gradient_and_hessian, static_argnums=2)
 _from_anchored_jit = jax.jit(from_anchored)
 
 
+def _plain(layout: Layout) -> Layout:
+    """The plain likelihood's layout of the same samples. The anchored maps touch the
+    features alone (the robust likelihood's nuisance parameters pass through them), so
+    they are compiled for this layout, and the robust stage uses the plain search's."""
+    return layout.replace(robust=None, robust_samples=None, nuisance=None)
+
+
+def _to_flat(layout: Layout, anchors: Anchors, y) -> np.ndarray:
+    """The flat vector from the anchored one (:func:`~cspace_bayes.anchors.from_anchored`),
+    compiled for the features of :func:`_plain`."""
+    size, y = layout.size, np.asarray(y)
+    features = _from_anchored_jit(_plain(layout), anchors, y[:size])
+    return np.concatenate([np.asarray(features), np.asarray(y[size:])])
+
+
 @jax.jit
 def _anchor_chain(layout: Layout, anchors: Anchors, y, gradient):
     r"""What carries the flat vector's gradient g and Hessian H to the anchored
@@ -214,12 +229,19 @@ def _anchor_chain(layout: Layout, anchors: Anchors, y, gradient):
 def _anchored_grad_hess(layout: Layout, anchors: Anchors, y, length_scale):
     """The gradient and Hessian of the negative log posterior in the anchored
     coordinates ``y``, NumPy arrays: the flat vector's, carried by
-    :func:`_anchor_chain`. What :func:`find_mode` steps with."""
-    y = jnp.asarray(y)
-    g, h = _objective_grad_hess(_from_anchored_jit(layout, anchors, y), layout, length_scale)
-    jac, curvature = (np.asarray(a) for a in _anchor_chain(layout, anchors, y, g))
-    g = np.asarray(g)
-    return jac.T @ g, jac.T @ np.asarray(h) @ jac + curvature
+    :func:`_anchor_chain` (the features'; the nuisance parameters are the same in
+    both). What :func:`find_mode` steps with."""
+    size, y = layout.size, np.asarray(y)
+    g, h = (
+        np.asarray(a)
+        for a in _objective_grad_hess(_to_flat(layout, anchors, y), layout, length_scale)
+    )
+    jac_x, curvature_x = (
+        np.asarray(a) for a in _anchor_chain(_plain(layout), anchors, y[:size], g[:size])
+    )
+    jac, curvature = np.eye(len(g)), np.zeros((len(g), len(g)))
+    jac[:size, :size], curvature[:size, :size] = jac_x, curvature_x
+    return jac.T @ g, jac.T @ h @ jac + curvature
 
 
 #: Newton steps per phase, and the Newton decrement gᵀH⁻¹g/2 (in units of log
@@ -414,7 +436,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
         tail = initial_nuisance(layout.robust)
     # The least squares see the plain likelihood's residuals: the plain layout of the same
     # samples, whose compiled functions the plain mode search before has already made.
-    plain = layout.replace(robust=None, robust_samples=None, nuisance=None)
+    plain = _plain(layout)
     start = finite_start(plain, start[: layout.size], length_scale)
     robust = {"loss": "cauchy", "f_scale": ROBUST_START_SCALE} if layout.robust else {}
     result = least_squares(
@@ -434,7 +456,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     anchors = make_anchors(layout)
 
     def value(y):
-        return _objective_value(_from_anchored_jit(layout, anchors, y), layout, length_scale)
+        return _objective_value(_to_flat(layout, anchors, y), layout, length_scale)
 
     memory = {}
 
@@ -476,7 +498,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
             f" (not the {NEWTON_DECREMENT:.0e} aimed for; "
             f"{'' if converged else 'not '}below {FOUND_DECREMENT:.0e}: {verdict})"
         )
-    flat = _from_anchored_jit(layout, anchors, y)
+    flat = _to_flat(layout, anchors, y)
     return Mode(
         flat=np.asarray(flat),
         hessian=np.asarray(_objective_grad_hess(flat, layout, length_scale)[1]),
