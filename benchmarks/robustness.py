@@ -30,16 +30,27 @@ remove the claims left), then the pooled figures:
 - clean data: the robust fit's estimates from the plain fit's in the plain fit's sds,
   its sds over the plain fit's, and its time over the plain fit's.
 
+Every fit is timed from a cold start, as a user's first fit of a data set is: the
+persistent compilation cache is off in this process and JAX's in-memory caches are
+cleared before each fit, so that no fit uses what an earlier one compiled (the
+robust fit of clean data would otherwise reuse the plain fit's programs, and a
+plain fit the programs that an earlier run of the same scene left in the cache).
+
 Seeds from 1000 up are the validation set: report on them, tune nothing on them.
 """
 
 import argparse
 import dataclasses
 import math
+import os
 import time
 import warnings
 from pathlib import Path
 
+# Before cspace_bayes is imported, which turns the cache on.
+os.environ["CSPACE_BAYES_COMPILATION_CACHE"] = "off"
+
+import jax
 import numpy as np
 import pandas as pd
 
@@ -68,6 +79,7 @@ def _scene(seed: int, spindle: bool):
 
 
 def _timed_fit(problem, method):
+    jax.clear_caches()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", cb.FitWarning)
         start = time.perf_counter()
