@@ -153,6 +153,44 @@ def test_a_glitch_is_called_a_glitch_and_clean_samples_are_not(clean):
     assert (1 - np.delete(p[:, 0], glitched)).max() < 0.5
 
 
+def test_the_anchored_steps_carry_the_nuisance_parameters_through(clean):
+    # The mode search's anchored maps are compiled for the plain layout (the features);
+    # with the nuisance parameters free, they pass through, and the gradient and Hessian
+    # in the anchored coordinates must still be those of the robust objective composed
+    # with the map, in every coordinate, the nuisance parameters' too.
+    from cspace_bayes.anchors import make_anchors, to_anchored
+    from cspace_bayes.posterior import _anchored_grad_hess, _objective_value, _to_flat
+
+    layout = make_layout(clean, robust=_spec(clean))
+    anchors = make_anchors(layout)
+    rng = np.random.default_rng(2)
+    x = np.r_[_truth_flat(layout) + 0.01 * rng.standard_normal(6), 0.1, -0.2, 0.05, -3.0, -4.0]
+    y = to_anchored(layout, anchors, x)
+    np.testing.assert_array_equal(y[layout.size :], x[layout.size :])
+    np.testing.assert_allclose(_to_flat(layout, anchors, y), x, rtol=0, atol=1e-15)
+
+    def value(v):
+        return float(_objective_value(_to_flat(layout, anchors, v), layout, 1.0))
+
+    gradient, hessian = _anchored_grad_hess(layout, anchors, y, 1.0)
+    eye = 1e-6 * np.eye(len(y))
+    numeric_g = np.array([(value(y + e) - value(y - e)) / 2e-6 for e in eye])
+    numeric_h = np.array(
+        [
+            (
+                _anchored_grad_hess(layout, anchors, y + e, 1.0)[0]
+                - _anchored_grad_hess(layout, anchors, y - e, 1.0)[0]
+            )
+            / 2e-6
+            for e in eye
+        ]
+    )
+    np.testing.assert_allclose(gradient, numeric_g, rtol=1e-5, atol=1e-5 * np.abs(gradient).max())
+    np.testing.assert_allclose(hessian, numeric_h, rtol=1e-5, atol=1e-6 * np.abs(hessian).max())
+    # the nuisance parameters' rows are there, and coupled to the features
+    assert np.abs(hessian[layout.size :, : layout.size]).max() > 1e-3 * np.abs(hessian).max()
+
+
 def _plain_mode(problem):
     layout = make_layout(problem)
     length = problem.task.length_scale
