@@ -18,6 +18,7 @@ from cspace_bayes.robust import (
     Robust,
     alternative_labels,
     component_terms,
+    likelihood_and_responsibilities,
     log_width,
     model_log_likelihood,
     nuisance_values,
@@ -111,6 +112,10 @@ def test_the_fast_derivatives_are_those_of_the_likelihood(clean):
     x = np.r_[_truth_flat(layout), 0.1, -0.2, 0.05, np.log(0.05), np.log(0.02)]
     x = jnp.asarray(x + 1e-3 * rng.standard_normal(x.shape))
     gradient, hessian = robust_derivatives(layout, x)
+    # the mode search's values come from the program of the responsibilities
+    value, p, _ = likelihood_and_responsibilities(layout, x)
+    assert float(value) == pytest.approx(float(model_log_likelihood(layout, x)), rel=1e-12)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, rtol=1e-12)
     expected = jax.jit(jax.grad(model_log_likelihood, argnums=1))(layout, x)
     np.testing.assert_allclose(gradient, expected, rtol=1e-9, atol=1e-9 * abs(expected).max())
     # the Hessian against central differences of that (exact) gradient

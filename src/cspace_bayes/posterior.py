@@ -39,6 +39,7 @@ from cspace_bayes.likelihood import (
 from cspace_bayes.profile import laplace_widening
 from cspace_bayes.robust import (
     initial_nuisance,
+    likelihood_and_responsibilities,
     model_log_likelihood,
     nuisance_log_prior,
     robust_derivatives,
@@ -166,7 +167,19 @@ def _objective(flat, layout: Layout, length_scale):
 # (see :class:`~cspace_bayes.likelihood.Layout`); the length scale is static.
 _residuals_jit = jax.jit(_residuals, static_argnums=2)
 _residuals_jac = jax.jit(jax.jacfwd(_residuals), static_argnums=2)
-_objective_value = jax.jit(_objective, static_argnums=2)
+_objective_jit = jax.jit(_objective, static_argnums=2)
+_log_prior_jit = jax.jit(log_prior, static_argnums=2)
+
+
+def _objective_value(flat, layout: Layout, length_scale):
+    """The negative log posterior, compiled. With the robust likelihood, its data part
+    is the program that also gives each sample's responsibilities
+    (:func:`~cspace_bayes.robust.likelihood_and_responsibilities`): one compilation
+    fewer per fit."""
+    if layout.robust is None:
+        return _objective_jit(flat, layout, length_scale)
+    data = likelihood_and_responsibilities(layout, flat)[0]
+    return -(_log_prior_jit(layout, flat, length_scale) + data)
 
 
 def _gradient_and_hessian(flat, layout: Layout, length_scale):

@@ -84,6 +84,7 @@ __all__ = [
     "explained_layout",
     "initial_nuisance",
     "label_explained",
+    "likelihood_and_responsibilities",
     "log_width",
     "model_log_likelihood",
     "nuisance_log_prior",
@@ -597,9 +598,13 @@ def label_explained(layout: Layout, p: np.ndarray) -> np.ndarray:
 
 
 @jax.jit
-def _responsibilities(layout: Layout, x):
+def likelihood_and_responsibilities(layout: Layout, x):
+    """The robust log-likelihood (:func:`model_log_likelihood`, up to rounding), each
+    sample's responsibilities (n, 3) and its squared distance to its labelled state
+    (n,), for the samples of ``layout.groups`` in order: one compiled program for the
+    mode search's values and for :func:`responsibilities`."""
     terms, d2 = component_terms(layout, x)
-    return jax.nn.softmax(terms, axis=1), d2
+    return jnp.sum(jax.nn.logsumexp(terms, axis=1)), jax.nn.softmax(terms, axis=1), d2
 
 
 def responsibilities(layout: Layout, x) -> tuple[np.ndarray, np.ndarray]:
@@ -608,7 +613,7 @@ def responsibilities(layout: Layout, x) -> tuple[np.ndarray, np.ndarray]:
     samples of ``layout.groups`` in order."""
     if layout.robust is None or not layout.robust.mixture:
         raise ValueError("responsibilities need the robust likelihood's mixture")
-    p, d2 = _responsibilities(layout, jnp.asarray(x))
+    _, p, d2 = likelihood_and_responsibilities(layout, jnp.asarray(x))
     return np.asarray(p), np.asarray(d2)
 
 
