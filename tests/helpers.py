@@ -1,4 +1,7 @@
-"""Helpers shared by the tests: a task file in the documented form."""
+"""Helpers shared by the tests: a task file in the documented form, and central
+differences of the mode search's objective in anchored coordinates."""
+
+import numpy as np
 
 GOOD = """
 name = "spindle-insertion"
@@ -36,3 +39,21 @@ def good(unit="rad"):
     if unit == "deg":
         return GOOD.format(unit="deg", theta=0.15, angle=1.0)
     return GOOD.format(unit="rad", theta=0.0026, angle=0.0175)
+
+
+def anchored_differences(layout, anchors, y, length_scale=1.0, step=1e-6):
+    """Central differences, in the anchored coordinates ``y``, of the objective that
+    :func:`cspace_bayes.posterior.find_mode` minimises (its gradient) and of the gradient
+    that the search uses (its Hessian)."""
+    from cspace_bayes.posterior import _anchored_grad_hess, _objective_value, _to_flat
+
+    def value(v):
+        return float(_objective_value(_to_flat(layout, anchors, v), layout, length_scale))
+
+    def gradient(v):
+        return _anchored_grad_hess(layout, anchors, v, length_scale)[0]
+
+    eye = step * np.eye(len(y))
+    numeric_g = np.array([(value(y + e) - value(y - e)) / (2 * step) for e in eye])
+    numeric_h = np.array([(gradient(y + e) - gradient(y - e)) / (2 * step) for e in eye])
+    return numeric_g, numeric_h

@@ -20,6 +20,7 @@ from cspace_bayes.models import MODELS
 from cspace_bayes.problem import make_layout
 from cspace_bayes.store import save_results
 from cspace_bayes.task import Constraint, Feature, Task
+from tests.helpers import anchored_differences
 
 NOISE = np.array([0.00076, 0.00076, math.radians(0.15), 0.00076])
 # A body vertex on a floor, then the same vertex against a wall (shared vertex "b"),
@@ -430,7 +431,6 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
         _anchor_chain,
         _anchored_grad_hess,
         _objective_grad_hess,
-        _objective_value,
         initial_flat,
     )
 
@@ -447,25 +447,10 @@ def test_the_anchored_coordinates_carry_the_gradient_and_hessian_exactly():
         residual = float(layout.models[k].phi(anchors.anchor_q[e], params[k]))
         assert float(y[layout.offset_index[e]]) == pytest.approx(-residual, abs=1e-15)
 
-    def value(v):
-        return float(_objective_value(from_anchored(layout, anchors, v), layout, 1.0))
-
     gradient, hessian = _anchored_grad_hess(layout, anchors, y, 1.0)  # what find_mode uses
     g = _objective_grad_hess(from_anchored(layout, anchors, y), layout, 1.0)[0]
     curvature = np.asarray(_anchor_chain(layout, anchors, y, g)[1])
-    # central differences of the value and of the gradient, step 1e-6 per coordinate
-    eye = 1e-6 * np.eye(len(y))
-    numeric_g = np.array([(value(y + e) - value(y - e)) / 2e-6 for e in eye])
-    numeric_h = np.array(
-        [
-            (
-                _anchored_grad_hess(layout, anchors, y + e, 1.0)[0]
-                - _anchored_grad_hess(layout, anchors, y - e, 1.0)[0]
-            )
-            / 2e-6
-            for e in eye
-        ]
-    )
+    numeric_g, numeric_h = anchored_differences(layout, anchors, y)
     np.testing.assert_allclose(gradient, numeric_g, rtol=1e-5, atol=1e-5 * np.abs(gradient).max())
     big = np.abs(hessian).max()
     np.testing.assert_allclose(hessian, numeric_h, rtol=1e-5, atol=1e-6 * big)

@@ -26,6 +26,7 @@ from cspace_bayes.robust import (
 )
 from cspace_bayes.sample_results import NOISE_COLUMNS, SAMPLE_COLUMNS
 from cspace_bayes.simulate import FLOOR_WALL_TRUTH, simulate_floor_wall
+from tests.helpers import anchored_differences
 
 USED = np.array([0, 1, 2])  # floor-wall uses no head: delta's scale is not inferred
 
@@ -164,7 +165,7 @@ def test_the_anchored_steps_carry_the_nuisance_parameters_through(clean):
     # in the anchored coordinates must still be those of the robust objective composed
     # with the map, in every coordinate, the nuisance parameters' too.
     from cspace_bayes.anchors import make_anchors, to_anchored
-    from cspace_bayes.posterior import _anchored_grad_hess, _objective_value, _to_flat
+    from cspace_bayes.posterior import _anchored_grad_hess, _to_flat
 
     layout = make_layout(clean, robust=_spec(clean))
     anchors = make_anchors(layout)
@@ -174,22 +175,8 @@ def test_the_anchored_steps_carry_the_nuisance_parameters_through(clean):
     np.testing.assert_array_equal(y[layout.size :], x[layout.size :])
     np.testing.assert_allclose(_to_flat(layout, anchors, y), x, rtol=0, atol=1e-15)
 
-    def value(v):
-        return float(_objective_value(_to_flat(layout, anchors, v), layout, 1.0))
-
     gradient, hessian = _anchored_grad_hess(layout, anchors, y, 1.0)
-    eye = 1e-6 * np.eye(len(y))
-    numeric_g = np.array([(value(y + e) - value(y - e)) / 2e-6 for e in eye])
-    numeric_h = np.array(
-        [
-            (
-                _anchored_grad_hess(layout, anchors, y + e, 1.0)[0]
-                - _anchored_grad_hess(layout, anchors, y - e, 1.0)[0]
-            )
-            / 2e-6
-            for e in eye
-        ]
-    )
+    numeric_g, numeric_h = anchored_differences(layout, anchors, y)
     np.testing.assert_allclose(gradient, numeric_g, rtol=1e-5, atol=1e-5 * np.abs(gradient).max())
     np.testing.assert_allclose(hessian, numeric_h, rtol=1e-5, atol=1e-6 * np.abs(hessian).max())
     # the nuisance parameters' rows are there, and coupled to the features
