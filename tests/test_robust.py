@@ -183,6 +183,64 @@ def test_the_anchored_steps_carry_the_nuisance_parameters_through(clean):
     assert np.abs(hessian[layout.size :, : layout.size]).max() > 1e-3 * np.abs(hessian).max()
 
 
+def test_held_constraints_keep_their_features_and_the_rest_find_their_mode(clean):
+    from cspace_bayes.anchors import make_anchors, to_anchored
+    from cspace_bayes.posterior import FOUND_DECREMENT, _anchored_grad_hess, held_positions
+
+    layout = make_layout(clean, robust=_spec(clean))
+    _, plain = _plain_mode(clean)
+    start = plain.flat + 0.002  # off the plain mode, so that every coordinate has to move
+    free_mode = find_mode(layout, start, 1.0)
+    held = find_mode(layout, start, 1.0, held=[1])
+    anchors = make_anchors(layout)
+    fixed = held_positions(layout, anchors, [1])
+    # b-8: its vertex b (which b-10 shares) and edge 8; edge 10 and the nuisance move
+    assert fixed.tolist() == [0, 1, 4, 5]
+    np.testing.assert_array_equal(held.flat[fixed], start[fixed])
+    free = np.setdiff1d(np.arange(len(held.flat)), fixed)
+    assert np.abs(held.flat[free] - free_mode.flat[free]).min() > 0
+    assert np.abs(held.flat[2:4] - start[2:4]).max() > 1e-4  # edge 10 moved
+    # the point reached is the mode of the coordinates that move: Newton decrement ~ 0
+    g, h = _anchored_grad_hess(layout, anchors, to_anchored(layout, anchors, held.flat), 1.0)
+    g, h = g[free], h[np.ix_(free, free)]
+    assert held.success and 0.5 * g @ np.linalg.solve(h, g) < FOUND_DECREMENT
+
+
+def test_the_robust_search_holds_a_pair_that_it_made_one(clean, monkeypatch):
+    # Where the robust search ends with two surfaces of a state made one, the pair's
+    # features go back to the plain mode and stay there; the rest is searched again.
+    import cspace_bayes.search as search
+    from cspace_bayes.dependence import Dependence
+
+    layout = make_layout(clean, robust=_spec(clean))
+    _, plain = _plain_mode(clean)
+    real = search.dependence
+    calls = []
+
+    def made_one(layout_, flat):
+        calls.append(np.array(flat))
+        if len(calls) > 1:
+            return real(layout_, flat)
+        one = Dependence(np.array(["8"], dtype=object), np.empty(1, dtype=object), *[None] * 3)
+        one.constraints[0] = (0, 1)
+        return one._replace(
+            samples=np.array([150]), singular=np.array([1e-7]), dependent=np.array([True])
+        )
+
+    monkeypatch.setattr(search, "dependence", made_one)
+    found, _, pairs = search.robust_mode(layout, plain, 1.0)
+    # the first search's end was judged (its features had moved), then the held search's
+    assert len(calls) == 2 and np.abs(calls[0] - plain.flat).max() > 0
+    # both constraints held: every feature is the plain mode's; the nuisance parameters
+    # found their mode given them (the free search's start is the scales at 1)
+    np.testing.assert_array_equal(found.flat[: layout.size], plain.flat)
+    np.testing.assert_array_equal(calls[1], plain.flat)
+    assert found.success and np.abs(found.flat[layout.size : layout.size + 3]).max() > 1e-3
+    assert "b-10 and b-8 (state 8) were one surface" in found.message
+    assert "features of b-10, b-8 were held at the plain likelihood's mode" in found.message
+    assert not pairs.dependent.any()
+
+
 def _plain_mode(problem):
     layout = make_layout(problem)
     length = problem.task.length_scale

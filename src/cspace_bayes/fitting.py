@@ -17,7 +17,7 @@ from statistics import NormalDist
 import numpy as np
 import pandas as pd
 
-from cspace_bayes.dependence import dependence, dependent_text
+from cspace_bayes.dependence import dependent_text
 from cspace_bayes.diagnostics import PRIOR_SHARE, check
 from cspace_bayes.errors import (
     DependentWarning,
@@ -28,10 +28,9 @@ from cspace_bayes.errors import (
 )
 from cspace_bayes.fns import fns_params
 from cspace_bayes.likelihood import constraint_params
-from cspace_bayes.misfit import misfit_text, state_fit
+from cspace_bayes.misfit import misfit_text
 from cspace_bayes.orientation import flip, orient_all
 from cspace_bayes.posterior import (
-    find_mode,
     initial_flat,
     laplace_cov,
     laplace_draws,
@@ -40,10 +39,10 @@ from cspace_bayes.posterior import (
 from cspace_bayes.posterior_tree import datatree, posterior_stats
 from cspace_bayes.problem import Problem, make_layout, prior_length_scale
 from cspace_bayes.results import FitResult, fit_status
-from cspace_bayes.robust import Robust, explained_layout, log_width
+from cspace_bayes.robust import Robust, log_width
 from cspace_bayes.sample_results import noise_table, sample_table
 from cspace_bayes.sampling import run_nuts
-from cspace_bayes.search import search_mode
+from cspace_bayes.search import robust_mode, search_mode
 from cspace_bayes.tls import fit_tls
 
 __all__ = ["METHODS", "SHARING", "fit", "robust_settings", "starting_estimates", "undetermined"]
@@ -157,13 +156,8 @@ def fit(
             'has none; set robust = false and noise_scales = "fixed"'
         )
     if spec is not None:
-        # From the plain likelihood's mode, which explains every state's data as well as it
-        # can: started far from the surfaces, the mixture would call whole states glitches.
         layout = make_layout(problem, sharing, robust=spec)
-        found = find_mode(layout, found.flat, length_scale)
-        explained = explained_layout(layout, found.flat)
-        fitness = state_fit(explained, found.flat[: layout.size])
-        pairs = dependence(explained, found.flat[: layout.size])
+        found, fitness, pairs = robust_mode(layout, found, length_scale)
     issues = []  # (status code, warning class, message), in the order they were found
     misfits = misfit_text(fitness, problem.constraints)
     if misfits:

@@ -51,6 +51,7 @@ __all__ = [
     "covariance",
     "find_mode",
     "finite_start",
+    "held_positions",
     "initial_flat",
     "laplace_cov",
     "laplace_draws",
@@ -415,7 +416,30 @@ def finite_start(layout: Layout, start, length_scale) -> np.ndarray:
     )
 
 
-def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
+def held_positions(layout: Layout, anchors: Anchors, held) -> np.ndarray:
+    """Positions in the flat (and the anchored) vector of the features of the
+    constraints ``held``: each one's vertex and edge, and the vertex of each held
+    edge's anchor constraint (:mod:`cspace_bayes.anchors`), so that holding them in
+    the anchored coordinates holds them in the flat vector too.
+
+    Examples
+    --------
+    >>> from cspace_bayes.anchors import make_anchors
+    >>> from cspace_bayes.problem import make_layout
+    >>> from cspace_bayes.simulate import example_problem
+    >>> layout = make_layout(example_problem())
+    >>> held_positions(layout, make_anchors(layout), [1]).tolist()
+    [0, 1, 4, 5]
+    """
+    vertices = {layout.vertex_of[k] for k in held}
+    edges = {layout.edge_of[k] for k in held}
+    vertices |= {layout.vertex_of[k] for k in (anchors.anchor_of[e] for e in edges) if k >= 0}
+    slots = [s for v in vertices for s in layout.vertex_slots(v)]
+    slots += [s for e in edges for s in layout.edge_slots(e)]
+    return np.array(sorted(slots), dtype=int)
+
+
+def find_mode(layout: Layout, start: np.ndarray, length_scale, held=()) -> Mode:
     """Maximise the log posterior.
 
     First SciPy's trust-region least squares on the whitened residuals (robust
@@ -442,6 +466,9 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     determined vertex's valley is nearly straight: on the simulated spindle 37
     trust-region steps instead of 500 in the flat vector, and with the robust likelihood
     19 instead of 688.
+
+    ``held`` lists constraints whose features stay where ``start`` has them
+    (:func:`held_positions`): the mode is then that of the other coordinates.
     """
     start = np.asarray(start, dtype=np.float64)
     tail = start[layout.size :]
@@ -451,11 +478,23 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     # samples, whose compiled functions the plain mode search before has already made.
     plain = _plain(layout)
     start = finite_start(plain, start[: layout.size], length_scale)
+    anchors = make_anchors(layout)
+    fixed = held_positions(layout, anchors, held)
+    moved = np.setdiff1d(np.arange(layout.size), fixed)  # the features that move
+    # The Jacobian's columns of those; all of them uncopied where none is held (a copy
+    # changes SciPy's rounding).
+    cols = slice(None) if fixed.size == 0 else moved
+
+    def features(u):
+        x = start.copy()
+        x[moved] = u
+        return jnp.asarray(x)
+
     robust = {"loss": "cauchy", "f_scale": ROBUST_START_SCALE} if layout.robust else {}
     result = least_squares(
-        lambda x: np.asarray(_residuals_jit(jnp.asarray(x), plain, length_scale)),
-        start,
-        jac=lambda x: np.asarray(_residuals_jac(jnp.asarray(x), plain, length_scale)),
+        lambda u: np.asarray(_residuals_jit(features(u), plain, length_scale)),
+        start[moved],
+        jac=lambda u: np.asarray(_residuals_jac(features(u), plain, length_scale))[:, cols],
         method="trf",
         x_scale="jac",
         xtol=1e-10,
@@ -465,24 +504,31 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
     )
     # The prior's least precision bounds every curvature used.
     floor = prior_floor(layout, length_scale)
+    # The steps move the anchored coordinates other than the held ones: u = y[free].
+    y_start = to_anchored(layout, anchors, np.concatenate([np.asarray(features(result.x)), tail]))
+    free = np.setdiff1d(np.arange(len(y_start)), fixed)
 
-    anchors = make_anchors(layout)
+    def anchored(u):
+        y = y_start.copy()
+        y[free] = np.asarray(u)
+        return y
 
-    def value(y):
-        return _objective_value(_to_flat(layout, anchors, y), layout, length_scale)
+    def value(u):
+        return _objective_value(_to_flat(layout, anchors, anchored(u)), layout, length_scale)
 
     memory = {}
 
-    def grad_hess(y):
+    def grad_hess(u):
         # One entry of memory: the trust region asks for the gradient and the
         # Hessian of the same point one after the other.
-        key = np.asarray(y).tobytes()
+        key = np.asarray(u).tobytes()
         if key not in memory:
             memory.clear()
-            memory[key] = _anchored_grad_hess(layout, anchors, y, length_scale)
+            g, h = _anchored_grad_hess(layout, anchors, anchored(u), length_scale)
+            memory[key] = g[free], h[np.ix_(free, free)]
         return memory[key]
 
-    y = jnp.asarray(to_anchored(layout, anchors, np.concatenate([result.x, tail])))
+    y = jnp.asarray(y_start[free])
     f = float(value(y))
     newton = trust = runs = 0
     while True:
@@ -511,7 +557,8 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale) -> Mode:
             f" (not the {NEWTON_DECREMENT:.0e} aimed for; "
             f"{'' if converged else 'not '}below {FOUND_DECREMENT:.0e}: {verdict})"
         )
-    flat = _to_flat(layout, anchors, y)
+    flat = _to_flat(layout, anchors, anchored(y))
+    flat[fixed] = start[fixed]  # as they were, not as the anchored round trip rounds them
     return Mode(
         flat=np.asarray(flat),
         hessian=np.asarray(_objective_grad_hess(flat, layout, length_scale)[1]),

@@ -1,5 +1,6 @@
 """The search for the posterior mode that looks again where the first mode leaves a
-state unexplained or two surfaces of a state made one (:func:`search_mode`)."""
+state unexplained or two surfaces of a state made one (:func:`search_mode`), and the
+robust likelihood's search from there (:func:`robust_mode`)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cspace_bayes.dependence import Dependence, dependence, dependent_text, weaker_features
+from cspace_bayes.dependence import (
+    Dependence,
+    dependence,
+    dependent_pairs,
+    dependent_text,
+    weaker_features,
+)
 from cspace_bayes.likelihood import Layout
 from cspace_bayes.misfit import MISFIT_P, StateFit, private_features, state_fit, unexplained
 from cspace_bayes.posterior import Mode, find_mode, length_scales, log_posterior
+from cspace_bayes.robust import explained_layout
 
-__all__ = ["RESTART_ANGLES", "RESTART_LENGTHS", "ROUND_GAIN", "SEARCH_ROUNDS", "search_mode"]
+__all__ = [
+    "RESTART_ANGLES",
+    "RESTART_LENGTHS",
+    "ROUND_GAIN",
+    "SEARCH_ROUNDS",
+    "robust_mode",
+    "search_mode",
+]
 
 #: The grids over which :func:`search_mode` restarts a misfit feature: lengths over
 #: ±2 prior scales (the feature's part's) in steps of a tenth, normal angles every 5°.
@@ -175,3 +190,46 @@ def _restarts(layout: Layout, start, flat, table: StateFit, pairs: Dependence, l
             restart[pair] = point[pair]
         points += [(f"{how} from the start", restart), (f"{how} from the mode", point)]
     return f"{', '.join(names)} ({'; '.join(why)})", points
+
+
+def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateFit, Dependence]:
+    """The robust likelihood's mode (``layout.robust``), searched from the plain
+    likelihood's mode ``plain``, where it does not make two surfaces of a state one.
+
+    Started from the mode that explains every state's data as well as it can (from
+    far, the mixture would call whole states glitches), the robust search moves
+    each feature on to where the samples that their labels explain put it. Where it
+    ends with a dependent pair (:func:`~cspace_bayes.dependence.dependence`, judged
+    on those samples at the inferred noise:
+    :func:`~cspace_bayes.robust.explained_layout`), it has gone where the model's
+    first-order distance fails: the pair's curvatures grow without bound there, and
+    the Laplace sds collapse (to 10⁻⁴ of the plain fit's on the catalogue's
+    training scenes 4 and 14). Then the features of the pair's constraints are held
+    at ``plain``'s values (:func:`~cspace_bayes.posterior.held_positions`) and the
+    search runs again from ``plain``, the other features and the nuisance
+    parameters free; again while a pair not yet held is dependent. A pair that the
+    plain mode had already made one stays so, and is reported as in the plain fit.
+
+    Returns the mode, with what was held in its message, and its state fit and
+    dependence, both judged on the samples that their labels explain.
+    """
+    size = layout.size
+    found, held = find_mode(layout, plain.flat, length_scale), set()
+    while True:
+        explained = explained_layout(layout, found.flat)
+        pairs = dependence(explained, found.flat[:size])
+        new = {k for pair in dependent_pairs(pairs) for k in pair} - held
+        if not new:
+            break
+        fresh = pairs.take([not set(pair) <= held for pair in pairs.constraints])
+        said = " and ".join(dependent_text(fresh, layout.constraints))
+        held |= new
+        again = find_mode(layout, plain.flat, length_scale, held=sorted(held))
+        names = ", ".join(layout.constraints[k] for k in sorted(held))
+        found = again._replace(
+            message=f"{found.message}; at that point {said} were one surface, so the "
+            f"features of {names} were held at the plain likelihood's mode: "
+            f"{again.message}",
+            evaluations=found.evaluations + again.evaluations,
+        )
+    return found, state_fit(explained, found.flat[:size]), pairs
