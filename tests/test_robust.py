@@ -206,39 +206,57 @@ def test_held_constraints_keep_their_features_and_the_rest_find_their_mode(clean
     assert held.success and 0.5 * g @ np.linalg.solve(h, g) < FOUND_DECREMENT
 
 
-def test_the_robust_search_holds_a_pair_that_it_made_one(clean, monkeypatch):
-    # Where the robust search ends with two surfaces of a state made one, the pair's
-    # features go back to the plain mode and stay there; the rest is searched again.
+def test_the_robust_search_holds_a_pair_that_it_took_further_into_one(clean, monkeypatch):
+    # Where the robust search ends with two surfaces of a state closer to one than the
+    # plain mode has them, the pair's features go back to the plain mode and stay there,
+    # and the rest is searched again; where the plain mode has them closer, they stay.
     import cspace_bayes.search as search
     from cspace_bayes.dependence import Dependence
 
     layout = make_layout(clean, robust=_spec(clean))
     _, plain = _plain_mode(clean)
     real = search.dependence
-    calls = []
 
-    def made_one(layout_, flat):
-        calls.append(np.array(flat))
-        if len(calls) > 1:
-            return real(layout_, flat)
-        one = Dependence(np.array(["8"], dtype=object), np.empty(1, dtype=object), *[None] * 3)
-        one.constraints[0] = (0, 1)
-        return one._replace(
-            samples=np.array([150]), singular=np.array([1e-7]), dependent=np.array([True])
+    def pair(singular):
+        constraints = np.empty(1, dtype=object)
+        constraints[0] = (0, 1)
+        return Dependence(
+            np.array(["8"], dtype=object),
+            constraints,
+            np.array([150]),
+            np.array([singular]),
+            np.array([singular < 1e-2]),
         )
 
-    monkeypatch.setattr(search, "dependence", made_one)
-    found, _, pairs = search.robust_mode(layout, plain, 1.0)
-    # the first search's end was judged (its features had moved), then the held search's
-    assert len(calls) == 2 and np.abs(calls[0] - plain.flat).max() > 0
+    def judged(robust_end, at_plain):
+        calls = []
+
+        def fake(layout_, flat):
+            calls.append(np.array(flat))
+            if len(calls) > 2:
+                return real(layout_, flat)
+            return pair(robust_end if len(calls) == 1 else at_plain)
+
+        monkeypatch.setattr(search, "dependence", fake)
+        return search.robust_mode(layout, plain, 1.0), calls
+
+    (found, _, pairs), calls = judged(1e-7, 1e-3)
+    # the first search's end was judged (its features had moved), and the plain mode;
+    # then the held search's end
+    assert len(calls) == 3 and np.abs(calls[0] - plain.flat).max() > 0
+    np.testing.assert_array_equal(calls[1], plain.flat)
     # both constraints held: every feature is the plain mode's; the nuisance parameters
     # found their mode given them (the free search's start is the scales at 1)
     np.testing.assert_array_equal(found.flat[: layout.size], plain.flat)
-    np.testing.assert_array_equal(calls[1], plain.flat)
+    np.testing.assert_array_equal(calls[2], plain.flat)
     assert found.success and np.abs(found.flat[layout.size : layout.size + 3]).max() > 1e-3
-    assert "b-10 and b-8 (state 8) were one surface" in found.message
-    assert "features of b-10, b-8 were held at the plain likelihood's mode" in found.message
+    assert "b-10 and b-8 (state 8) were closer to one surface" in found.message
+    assert "features of b-10, b-8 were held there" in found.message
     assert not pairs.dependent.any()
+
+    (kept, _, pairs), calls = judged(1e-7, 1e-8)  # the plain mode deeper in: nothing held
+    assert len(calls) == 2 and "held" not in kept.message and pairs.dependent.all()
+    np.testing.assert_array_equal(kept.flat[: layout.size], calls[0])
 
 
 def _plain_mode(problem):

@@ -13,7 +13,6 @@ import numpy as np
 from cspace_bayes.dependence import (
     Dependence,
     dependence,
-    dependent_pairs,
     dependent_text,
     weaker_features,
 )
@@ -194,21 +193,25 @@ def _restarts(layout: Layout, start, flat, table: StateFit, pairs: Dependence, l
 
 def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateFit, Dependence]:
     """The robust likelihood's mode (``layout.robust``), searched from the plain
-    likelihood's mode ``plain``, where it does not make two surfaces of a state one.
+    likelihood's mode ``plain``, where it does not take two surfaces of a state
+    further into one.
 
     Started from the mode that explains every state's data as well as it can (from
     far, the mixture would call whole states glitches), the robust search moves
     each feature on to where the samples that their labels explain put it. Where it
     ends with a dependent pair (:func:`~cspace_bayes.dependence.dependence`, judged
     on those samples at the inferred noise:
-    :func:`~cspace_bayes.robust.explained_layout`), it has gone where the model's
-    first-order distance fails: the pair's curvatures grow without bound there, and
-    the Laplace sds collapse (to 10⁻⁴ of the plain fit's on the catalogue's
-    training scenes 4 and 14). Then the features of the pair's constraints are held
-    at ``plain``'s values (:func:`~cspace_bayes.posterior.held_positions`) and the
-    search runs again from ``plain``, the other features and the nuisance
-    parameters free; again while a pair not yet held is dependent. A pair that the
-    plain mode had already made one stays so, and is reported as in the plain fit.
+    :func:`~cspace_bayes.robust.explained_layout`) whose surfaces are closer to one
+    than at ``plain`` (judged on the same samples), it has gone further where the
+    model's first-order distance fails: the pair's curvatures grow without bound
+    there, and the Laplace sds collapse (to 10⁻⁴ of the plain fit's on the
+    catalogue's training scenes 4 and 14). Then the features of the pair's
+    constraints are held at ``plain``'s values
+    (:func:`~cspace_bayes.posterior.held_positions`) and the search runs again from
+    ``plain``, the other features and the nuisance parameters free; again while
+    another pair is so. A pair that is dependent at ``plain`` already and that the
+    robust search parted a little (not enough to be distinct) is left where it
+    ended: holding it at ``plain`` would hold it deeper in.
 
     Returns the mode, with what was held in its message, and its state fit and
     dependence, both judged on the samples that their labels explain.
@@ -218,17 +221,21 @@ def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateF
     while True:
         explained = explained_layout(layout, found.flat)
         pairs = dependence(explained, found.flat[:size])
-        new = {k for pair in dependent_pairs(pairs) for k in pair} - held
-        if not new:
+        if not pairs.dependent.any():
             break
-        fresh = pairs.take([not set(pair) <= held for pair in pairs.constraints])
+        before = dependence(explained, plain.flat[:size]).singular
+        unheld = np.array([not set(pair) <= held for pair in pairs.constraints], dtype=bool)
+        deeper = pairs.dependent & (pairs.singular < before) & unheld
+        if not deeper.any():
+            break
+        fresh = pairs.take(deeper)
         said = " and ".join(dependent_text(fresh, layout.constraints))
-        held |= new
+        held |= {k for pair in fresh.constraints for k in pair}
         again = find_mode(layout, plain.flat, length_scale, held=sorted(held))
         names = ", ".join(layout.constraints[k] for k in sorted(held))
         found = again._replace(
-            message=f"{found.message}; at that point {said} were one surface, so the "
-            f"features of {names} were held at the plain likelihood's mode: "
+            message=f"{found.message}; at that point {said} were closer to one surface than "
+            f"at the plain likelihood's mode, so the features of {names} were held there: "
             f"{again.message}",
             evaluations=found.evaluations + again.evaluations,
         )
