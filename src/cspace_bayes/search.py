@@ -211,7 +211,10 @@ def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateF
     ``plain``, the other features and the nuisance parameters free; again while
     another pair is so. A pair that is dependent at ``plain`` already and that the
     robust search parted a little (not enough to be distinct) is left where it
-    ended: holding it at ``plain`` would hold it deeper in.
+    ended: holding it at ``plain`` would hold it deeper in. Holding does not make the
+    held features' Laplace sds trustworthy: they are the curvature at a point that is
+    not a mode in them, which has collapsed too (docs/robustness.md, "Holding a pair
+    made one").
 
     Returns the mode, with what was held in its message, and its state fit and
     dependence, both judged on the samples that their labels explain.
