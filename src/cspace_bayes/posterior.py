@@ -480,7 +480,10 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale, held=()) -> Mode:
     start = finite_start(plain, start[: layout.size], length_scale)
     anchors = make_anchors(layout)
     fixed = held_positions(layout, anchors, held)
-    moved = np.setdiff1d(np.arange(layout.size), fixed)  # the features that move
+    # The coordinates that move (u below), features then nuisance parameters, and the
+    # features among them.
+    free = np.setdiff1d(np.arange(layout.size + len(tail)), fixed)
+    moved = free[free < layout.size]
     # The Jacobian's columns of those; all of them uncopied where none is held (a copy
     # changes SciPy's rounding).
     cols = slice(None) if fixed.size == 0 else moved
@@ -506,7 +509,6 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale, held=()) -> Mode:
     floor = prior_floor(layout, length_scale)
     # The steps move the anchored coordinates other than the held ones: u = y[free].
     y_start = to_anchored(layout, anchors, np.concatenate([np.asarray(features(result.x)), tail]))
-    free = np.setdiff1d(np.arange(len(y_start)), fixed)
 
     def anchored(u):
         y = y_start.copy()
