@@ -207,9 +207,10 @@ def test_held_constraints_keep_their_features_and_the_rest_find_their_mode(clean
 
 
 def test_the_robust_search_holds_a_pair_that_it_took_further_into_one(clean, monkeypatch):
-    # Where the robust search ends with two surfaces of a state closer to one than the
-    # plain mode has them, the pair's features go back to the plain mode and stay there,
-    # and the rest is searched again; where the plain mode has them closer, they stay.
+    # Where the robust search ends with two surfaces of a state far closer to one than
+    # the plain mode has them (COLLAPSE_RATIO), the pair's features go back to the plain
+    # mode and stay there, and the rest is searched again; where the plain mode has
+    # them closer, or the robust end only a little closer, they stay.
     import cspace_bayes.search as search
     from cspace_bayes.dependence import Dependence
 
@@ -250,13 +251,17 @@ def test_the_robust_search_holds_a_pair_that_it_took_further_into_one(clean, mon
     np.testing.assert_array_equal(found.flat[: layout.size], plain.flat)
     np.testing.assert_array_equal(calls[2], plain.flat)
     assert found.success and np.abs(found.flat[layout.size : layout.size + 3]).max() > 1e-3
-    assert "b-10 and b-8 (state 8) were closer to one surface" in found.message
+    said = f"b-10 and b-8 (state 8) were over {search.COLLAPSE_RATIO:g} times closer to one"
+    assert said in found.message
     assert "features of b-10, b-8 were held there" in found.message
     assert not pairs.dependent.any()
 
-    (kept, _, pairs), calls = judged(1e-7, 1e-8)  # the plain mode deeper in: nothing held
-    assert len(calls) == 2 and "held" not in kept.message and pairs.dependent.all()
-    np.testing.assert_array_equal(kept.flat[: layout.size], calls[0])
+    # the plain mode deeper in, or the robust end only a little deeper: nothing held
+    ratio = 0.9 * search.COLLAPSE_RATIO
+    for robust_end, at_plain in ((1e-7, 1e-8), (4e-3, ratio * 4e-3), (1e-7, ratio * 1e-7)):
+        (kept, _, pairs), calls = judged(robust_end, at_plain)
+        assert len(calls) == 2 and "held" not in kept.message and pairs.dependent.all()
+        np.testing.assert_array_equal(kept.flat[: layout.size], calls[0])
 
 
 def _plain_mode(problem):

@@ -22,6 +22,7 @@ from cspace_bayes.posterior import Mode, find_mode, length_scales, log_posterior
 from cspace_bayes.robust import explained_layout
 
 __all__ = [
+    "COLLAPSE_RATIO",
     "RESTART_ANGLES",
     "RESTART_LENGTHS",
     "ROUND_GAIN",
@@ -44,6 +45,17 @@ SEARCH_ROUNDS = 3
 #: this: a restart that falls back into the round's own mode differs from it by
 #: rounding, and on training scene 17 the first round's gain was 1.4.
 ROUND_GAIN = 1.0
+
+#: :func:`robust_mode` holds a dependent pair that the robust search took more than this
+#: many times closer to one surface than the plain mode has it, in the pair's singular
+#: value s (:mod:`cspace_bayes.dependence`). The first-order distance's curvature in the
+#: pair grows about as 1/s², so its Laplace sds shrink about as s does. On the
+#: catalogue's training scenes (0–19, clean, corrupted and understated data) the robust
+#: search took pairs 7.5 to 10⁴ times deeper where their sds collapsed (to 1/20 to
+#: 1/5000 of the plain fit's), and holding them mended it; where it took them 1 to 2.5
+#: times deeper, holding them at the plain mode made their intervals worse, not better
+#: (docs/lab/2026-12-24-session-31.md).
+COLLAPSE_RATIO = 4.0
 
 
 @functools.partial(jax.jit, static_argnums=2)
@@ -201,20 +213,20 @@ def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateF
     each feature on to where the samples that their labels explain put it. Where it
     ends with a dependent pair (:func:`~cspace_bayes.dependence.dependence`, judged
     on those samples at the inferred noise:
-    :func:`~cspace_bayes.robust.explained_layout`) whose surfaces are closer to one
-    than at ``plain`` (judged on the same samples), it has gone further where the
-    model's first-order distance fails: the pair's curvatures grow without bound
-    there, and the Laplace sds collapse (to 10⁻⁴ of the plain fit's on the
-    catalogue's training scenes 4 and 14). Then the features of the pair's
-    constraints are held at ``plain``'s values
+    :func:`~cspace_bayes.robust.explained_layout`) whose surfaces are more than
+    :data:`COLLAPSE_RATIO` times closer to one than at ``plain`` (judged on the same
+    samples), it has gone further where the model's first-order distance fails: the
+    pair's curvatures grow without bound there, and the Laplace sds collapse (to
+    10⁻⁴ of the plain fit's on the catalogue's training scene 4). Then the features
+    of the pair's constraints are held at ``plain``'s values
     (:func:`~cspace_bayes.posterior.held_positions`) and the search runs again from
     ``plain``, the other features and the nuisance parameters free; again while
-    another pair is so. A pair that is dependent at ``plain`` already and that the
-    robust search parted a little (not enough to be distinct) is left where it
-    ended: holding it at ``plain`` would hold it deeper in. Holding does not make the
-    held features' Laplace sds trustworthy: they are the curvature at a point that is
-    not a mode in them, which has collapsed too (docs/robustness.md, "Holding a pair
-    made one").
+    another pair is so. A pair that the robust search took a little closer (a
+    different noise scale, or samples set aside, move it) is left where it ended:
+    ``plain`` is no better a point for it, and on corrupted data it is the point
+    the corrupted samples pulled it to. Holding does not make the held features'
+    Laplace sds trustworthy: they are the curvature at a point that is not a mode in
+    them (docs/robustness.md, "Holding a pair made one").
 
     Returns the mode, with what was held in its message, and its state fit and
     dependence, both judged on the samples that their labels explain.
@@ -228,7 +240,7 @@ def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateF
             break
         before = dependence(explained, plain.flat[:size]).singular
         unheld = np.array([not set(pair) <= held for pair in pairs.constraints], dtype=bool)
-        deeper = pairs.dependent & (pairs.singular < before) & unheld
+        deeper = pairs.dependent & (COLLAPSE_RATIO * pairs.singular < before) & unheld
         if not deeper.any():
             break
         fresh = pairs.take(deeper)
@@ -237,8 +249,9 @@ def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateF
         again = find_mode(layout, plain.flat, length_scale, held=sorted(held))
         names = ", ".join(layout.constraints[k] for k in sorted(held))
         found = again._replace(
-            message=f"{found.message}; at that point {said} were closer to one surface than "
-            f"at the plain likelihood's mode, so the features of {names} were held there: "
+            message=f"{found.message}; at that point {said} were over {COLLAPSE_RATIO:g} times "
+            "closer to one surface than at the plain likelihood's mode, so the features of "
+            f"{names} were held there: "
             f"{again.message}",
             evaluations=found.evaluations + again.evaluations,
         )
