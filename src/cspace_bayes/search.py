@@ -49,12 +49,13 @@ ROUND_GAIN = 1.0
 #: :func:`robust_mode` holds a dependent pair that the robust search took more than this
 #: many times closer to one surface than the plain mode has it, in the pair's singular
 #: value s (:mod:`cspace_bayes.dependence`). The first-order distance's curvature in the
-#: pair grows about as 1/s², so its Laplace sds shrink about as s does. On the
-#: catalogue's training scenes (0–19, clean, corrupted and understated data) the robust
-#: search took pairs 7.5 to 10⁴ times deeper where their sds collapsed (to 1/20 to
-#: 1/5000 of the plain fit's), and holding them mended it; where it took them 1 to 2.5
-#: times deeper, holding them at the plain mode made their intervals worse, not better
-#: (docs/lab/2026-12-24-session-31.md).
+#: pair grows about as 1/s², so its Laplace sds can shrink about as s does. On the
+#: catalogue's training scenes 0–19 (clean, corrupted and understated data; 15 fits
+#: with a dependent pair deeper than at the plain mode), pairs taken 7.5 to 10⁵ times
+#: deeper had their sds collapse (to 1/3 to 1/6000 of the plain fit's) in 5 of 6 fits,
+#: and holding them mended it; pairs taken 1 to 2.6 times deeper (9 fits) were no
+#: collapse, and holding them at the plain mode made their intervals worse in 5, and
+#: left them as bad or as good in the rest (docs/lab/2026-12-24-session-31.md).
 COLLAPSE_RATIO = 4.0
 
 
