@@ -43,7 +43,6 @@ import argparse
 import dataclasses
 import math
 import os
-import re
 import time
 import warnings
 from pathlib import Path
@@ -86,13 +85,6 @@ def _timed_fit(problem, method):
         start = time.perf_counter()
         result = cb.fit(problem, method, chains=2, draws=500, warmup=500)
         return result, time.perf_counter() - start
-
-
-def _held(result) -> set[str]:
-    """The constraints whose features the robust search held at the plain mode (its
-    message names them: :func:`cspace_bayes.search.robust_mode`)."""
-    found = re.findall(r"so the features of (.*?) were held there", result.mode.message or "")
-    return {name for names in found for name in names.split(", ")}
 
 
 def _detection(sim, hit, samples) -> dict:
@@ -154,7 +146,7 @@ def _rows(seed: int, method: str, spindle: bool = False) -> pd.DataFrame:
         estimates = result.estimates()
         sd = pd.DataFrame(result.sd, index=list(result.constraints), columns=list("bcdef"))
         status = result.flags.set_index("constraint").status
-        held = _held(result)
+        held = {result.constraints[k] for k in result.mode.held}  # robust_mode's hold
         for c in result.constraints:
             t = truth.loc[c]
             e = estimates.loc[c]

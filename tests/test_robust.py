@@ -254,6 +254,7 @@ def test_the_robust_search_holds_a_pair_that_it_took_further_into_one(clean, mon
     said = f"b-10 and b-8 (state 8) were over {search.COLLAPSE_RATIO:g} times closer to one"
     assert said in found.message
     assert "features of b-10, b-8 were held there" in found.message
+    assert found.held == (0, 1)
     assert not pairs.dependent.any()
 
     # the plain mode deeper in, or the robust end only a little deeper: nothing held
@@ -261,6 +262,7 @@ def test_the_robust_search_holds_a_pair_that_it_took_further_into_one(clean, mon
     for robust_end, at_plain in ((1e-7, 1e-8), (4e-3, ratio * 4e-3), (1e-7, ratio * 1e-7)):
         (kept, _, pairs), calls = judged(robust_end, at_plain)
         assert len(calls) == 2 and "held" not in kept.message and pairs.dependent.all()
+        assert kept.held == ()
         np.testing.assert_array_equal(kept.flat[: layout.size], calls[0])
 
 

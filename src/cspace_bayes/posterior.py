@@ -142,7 +142,9 @@ def initial_flat(layout: Layout, params: np.ndarray, length_scale) -> np.ndarray
 
 class Mode(NamedTuple):
     """The posterior mode: flat vector, its Hessian, how the optimiser ended, and the
-    log posterior density there (unnormalised, as :func:`log_posterior`)."""
+    log posterior density there (unnormalised, as :func:`log_posterior`); ``held``, the
+    indices of the constraints whose features the search held where it started
+    (:func:`find_mode`'s ``held``), none for a mode in every feature."""
 
     flat: np.ndarray
     hessian: np.ndarray  # of the negative log posterior
@@ -150,6 +152,7 @@ class Mode(NamedTuple):
     message: str
     evaluations: int
     log_posterior: float
+    held: tuple[int, ...] = ()
 
 
 def _residuals(flat, layout: Layout, length_scale):
@@ -568,6 +571,7 @@ def find_mode(layout: Layout, start: np.ndarray, length_scale, held=()) -> Mode:
         message=message,
         evaluations=int(result.nfev) + newton + trust,
         log_posterior=-f,
+        held=tuple(int(k) for k in held),
     )
 
 
