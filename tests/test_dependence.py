@@ -1,6 +1,7 @@
 """Two constraints of a state that have become one surface: the test, the features a
 restart moves, and the search that leaves such a point."""
 
+import dataclasses
 import warnings
 
 import jax
@@ -15,14 +16,16 @@ from cspace_bayes.dependence import (
     DEPENDENT_SINGULAR,
     dependence,
     dependent_text,
+    one_surface,
     weaker_features,
 )
 from cspace_bayes.diagnostics import check
 from cspace_bayes.errors import DependentWarning
 from cspace_bayes.fitting import fit
-from cspace_bayes.likelihood import state_gradients
-from cspace_bayes.posterior import find_mode, initial_flat
+from cspace_bayes.likelihood import log_likelihood, state_gradients
+from cspace_bayes.posterior import Mode, _objective_grad_hess, find_mode, initial_flat, laplace_cov
 from cspace_bayes.problem import make_layout
+from cspace_bayes.robust import Robust, initial_nuisance, log_width, model_log_likelihood
 from cspace_bayes.search import search_mode
 from tests.test_posterior import FLOOR, NOISE, WALL, small_task, solve
 
@@ -102,6 +105,66 @@ def test_a_state_whose_surfaces_cross_is_independent_and_one_surface_is_not():
     assert len(dependence(apart, initial_flat(apart, TRUTH, 1.0)).state) == 0
 
 
+def floor_alone(problem):
+    """``problem`` with state 28 declared as the floor's contact alone: no b-8, no edge 8."""
+    states = {**problem.task.states, "28": ("b-10",)}
+    return build_problem(dataclasses.replace(problem.task, states=states), problem.demos)
+
+
+@pytest.mark.slow
+def test_one_surface_takes_the_state_of_a_dependent_pair_as_its_stronger_surface():
+    problem = corner_data(with_wall=False)
+    layout = make_layout(problem)
+    truth = initial_flat(layout, TRUTH, 1.0)
+    assert one_surface(layout, dependence(layout, truth)) is layout  # nothing dependent
+    x = on_the_floor(truth)
+    pairs = dependence(layout, x)
+    reduced = one_surface(layout, pairs)
+    # b-8 has fewer samples (30 against 180): state 28 keeps b-10 alone; the same
+    # constraints, features and flat vector
+    assert [(g.label, g.constraints) for g in reduced.groups] == [("8", (0,)), ("28", (0,))]
+    assert reduced.constraints == layout.constraints and reduced.size == layout.size
+    # the likelihood is that of the task whose state 28 is the floor's contact alone
+    alone = floor_alone(problem)
+    want = float(log_likelihood(make_layout(alone), x[:4]))
+    assert float(log_likelihood(reduced, x)) == pytest.approx(want, rel=1e-12)
+    assert float(log_likelihood(layout, x)) != pytest.approx(want, rel=1e-3)
+    # and so is the robust likelihood's, whose floor samples next to the corner keep the
+    # corner, now one surface, as their alternative
+    spec = Robust(
+        True, (True, True, True, False), log_width(problem.q, problem.noise_sd, [0, 1, 2])
+    )
+    robust = one_surface(make_layout(problem, robust=spec), pairs)
+    nuisance = initial_nuisance(spec)
+    want = float(model_log_likelihood(make_layout(alone, robust=spec), np.r_[x[:4], nuisance]))
+    assert float(model_log_likelihood(robust, np.r_[x, nuisance])) == pytest.approx(want, rel=1e-12)
+    keys = {key for block in robust.robust_samples.blocks for key, _ in block.runs}
+    assert keys == {((0,), None), ((0,), (0,))}
+
+
+@pytest.mark.slow
+def test_laplace_sds_at_a_dependent_pair_take_its_state_as_one_surface():
+    # The wall on the floor, the wall without data of its own: the corner's two residuals
+    # differ by almost nothing, which the first-order likelihood takes as measured almost
+    # exactly, pinning edge 8 to the floor and the floor's own features beyond their data.
+    problem = corner_data(with_wall=False)
+    layout = make_layout(problem)
+    x = on_the_floor(initial_flat(layout, TRUTH, 1.0))
+    pairs = dependence(layout, x)
+    mode = Mode(x, np.asarray(_objective_grad_hess(x, layout, 1.0)[1]), True, "", 0, 0.0)
+    pinned = laplace_cov(layout, mode)[1]
+    sd = laplace_cov(layout, mode, pairs, 1.0)[1]
+    assert pinned[1, 0] < 1e-3 < 0.999 < sd[1, 0] < 1.001  # b-8's b: edge 8 left to the prior
+    assert sd[0, 0] > 3 * pinned[0, 0]  # b-10's b: its data's, not the pin's
+    # b-10's sds are those of the task whose state 28 is the floor's contact alone
+    alone = make_layout(floor_alone(problem))
+    hessian = np.asarray(_objective_grad_hess(x[:4], alone, 1.0)[1])
+    want = laplace_cov(alone, Mode(x[:4], hessian, True, "", 0, 0.0))[1]
+    np.testing.assert_allclose(sd[:1], want, rtol=1e-9)
+    with pytest.raises(ValueError, match="length_scale"):
+        laplace_cov(layout, mode, pairs)
+
+
 @pytest.mark.slow
 def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
     # As on seeds 12 and 16 of the simulated spindle (cspace_bayes.dependence): the
@@ -161,6 +224,9 @@ def test_a_fit_whose_surfaces_stay_one_warns(monkeypatch):
     for name in ("b-10", "b-8"):
         assert flags.status[name] != "ok"
         assert "at the mode, b-10 and b-8 (state 28) are one C-surface" in flags.reasons[name]
+        assert "the Laplace sds take that state as one surface" in flags.reasons[name]
+    assert "the Laplace sds take each such state as one surface" in str(dependent[0].message)
+    assert result.sd[1, 0] > 0.5  # b-8's b: no data reach edge 8 where the corner is one surface
     # state 28 looks misfit there too (the first-order distance fails), and edge 8's
     # normal, which the corner leaves to the prior, is undetermined
     names = {w.category.__name__ for w in caught}

@@ -23,6 +23,7 @@ the simulated spindle: docs/lab/2026-12-model-record.md).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from typing import NamedTuple
 
@@ -31,6 +32,7 @@ import numpy as np
 
 from cspace_bayes.likelihood import Layout, state_gradients
 from cspace_bayes.misfit import take_rows, tuples
+from cspace_bayes.robust import robust_samples
 
 __all__ = [
     "DEPENDENT_SINGULAR",
@@ -38,6 +40,7 @@ __all__ = [
     "dependence",
     "dependent_pairs",
     "dependent_text",
+    "one_surface",
     "weaker_features",
 ]
 
@@ -128,12 +131,83 @@ def weaker_features(layout: Layout, table: Dependence) -> tuple[list[int], list[
     restart moves to part each dependent pair of ``table``: those of the pair's
     constraint with fewer samples (the later one on a tie) that the other does not use.
     """
-    samples = layout.constraint_samples
     vertices, edges = set(), set()
     for j, k in dependent_pairs(table):
-        weak, strong = (j, k) if samples[j] < samples[k] else (k, j)
+        weak, strong = _weaker(layout, j, k)
         if layout.vertex_of[weak] != layout.vertex_of[strong]:
             vertices.add(layout.vertex_of[weak])
         if layout.edge_of[weak] != layout.edge_of[strong]:
             edges.add(layout.edge_of[weak])
     return sorted(vertices), sorted(edges)
+
+
+def _weaker(layout: Layout, j: int, k: int) -> tuple[int, int]:
+    """The pair ``(weak, strong)`` of constraints ``j`` and ``k``: the weak one has fewer
+    samples in its states (the later one on a tie)."""
+    samples = layout.constraint_samples
+    return (j, k) if samples[j] < samples[k] else (k, j)
+
+
+def one_surface(layout: Layout, table: Dependence) -> Layout:
+    r"""``layout`` with each state that holds a dependent pair of ``table`` taken as one
+    C-surface: the pair's weaker constraint (fewer samples, the later on a tie, as
+    :func:`weaker_features` has it) left out of that state, whose samples then
+    lie on the other's surface. The same features and flat vector; ``layout`` itself
+    where no pair is dependent.
+
+    Where two surfaces of a state nearly coincide, one combination of the two
+    residuals has almost no noise (:math:`G_i\Sigma G_i^\top` is nearly singular),
+    so the first-order likelihood takes it as measured almost exactly, and its
+    curvature pins every feature that moves the pair apart, and those of every
+    constraint sharing one with them, far beyond what the data say. With the state
+    as one surface, those samples say what one surface's samples say. With the robust
+    likelihood, a sample whose alternative state is such a state gets the same
+    alternative with one constraint fewer.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from cspace_bayes.likelihood import Group, arrange
+    >>> from cspace_bayes.models import Feature, get_model
+    >>> vertex = Feature("body", "vertex", "1")
+    >>> edges = (Feature("environment", "edge", "a"), Feature("environment", "edge", "b"))
+    >>> q = np.zeros((3, 4))
+    >>> layout = arrange(("1-a", "1-b"), (get_model("body_vertex_edge"),) * 2, (vertex,), edges,
+    ...                  (0, 0), (0, 1), (Group(q, (0,), "1"), Group(q[:2], (0, 1), "2")),
+    ...                  np.full(4, 1e-3))
+    >>> pair = Dependence(np.array(["2"], dtype=object), tuples([(0, 1)]), np.array([2]),
+    ...                   np.array([1e-6]), np.array([True]))
+    >>> [g.constraints for g in one_surface(layout, pair).groups]  # 1-b has fewer samples
+    [(0,), (0,)]
+    """
+    drop: dict[str, set[int]] = {}
+    for state, (j, k), dependent in zip(
+        table.state, table.constraints, table.dependent, strict=True
+    ):
+        if dependent:
+            drop.setdefault(state, set()).add(_weaker(layout, j, k)[0])
+    if not drop:
+        return layout
+    reduced = {
+        g.constraints: tuple(c for c in g.constraints if c not in drop[g.label])
+        for g in layout.groups
+        if g.label in drop
+    }
+    groups = tuple(
+        dataclasses.replace(g, constraints=reduced.get(g.constraints, g.constraints))
+        for g in layout.groups
+    )
+    plain = layout.replace(robust=None, robust_samples=None).with_groups(groups)
+    if layout.robust_samples is None:
+        return plain.replace(robust=layout.robust, nuisance=layout.nuisance)
+    # Each sample's alternative state, in the order of the groups, with the same states
+    # taken as one surface.
+    keys = [
+        key for block in layout.robust_samples.blocks for key, n in block.runs for _ in range(n)
+    ]
+    others = [keys[i][1] for i in layout.robust_samples.order]
+    others = [None if o is None else reduced.get(o, o) for o in others]
+    start = np.cumsum([0] + [len(g.q) for g in groups])
+    alternatives = [others[a:b] for a, b in itertools.pairwise(start)]
+    samples = robust_samples(plain, alternatives, mixture=layout.robust.mixture)
+    return plain.replace(robust=layout.robust, robust_samples=samples, nuisance=layout.nuisance)

@@ -184,9 +184,10 @@ def _misfits(result: FitResult, m: int) -> list[str]:
 def _dependents(result: FitResult, m: int) -> list[str]:
     """The pairs of one surface that hold constraint ``m``, one reason each."""
     own = _holding(result.dependence, m)
+    sds = "; the Laplace sds take that state as one surface" if result.method == "map" else ""
     return [
         f"at the mode, {text} are one C-surface at their data, which the search could not "
-        "part (a wrong contact label, or states seen over too few configurations)"
+        f"part (a wrong contact label, or states seen over too few configurations){sds}"
         for text in ([] if own is None else dependent_text(own, result.constraints))
     ]
 

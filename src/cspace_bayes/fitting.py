@@ -179,8 +179,9 @@ def fit(
                 f"at the mode found, {'; '.join(dependent)} are one C-surface at their data, "
                 "where the model's distance to a state's intersection fails, and a search "
                 "started again could not part them: do not trust those constraints' "
-                "estimates; check the states' contact labels, or demonstrate them over more "
-                "configurations; see flags.csv",
+                "estimates (the Laplace sds take each such state as one surface); check the "
+                "states' contact labels, or demonstrate them over more configurations; see "
+                "flags.csv",
             )
         )
     params = np.array(constraint_params(layout, found.flat))
@@ -198,7 +199,7 @@ def fit(
                     "nuts does not depend on it",
                 )
             )
-        cov, sd = laplace_cov(layout, found)
+        cov, sd = laplace_cov(layout, found, pairs, length_scale)
         # The Laplace approximation's 90 % interval: mean ± 1.645 sd (of b, c, d).
         half = (NormalDist().inv_cdf(0.95) * sd).reshape(-1)
         stats = pd.DataFrame(
@@ -277,7 +278,9 @@ def fit(
     draws_ = np.array(samples.params)
     draws_[:, :, flips] = flip(draws_[:, :, flips])
     needed = spec is not None or samples.loose_constraints
-    laplace = laplace_cov(layout, found) if needed else None  # (flat covariance, sds)
+    laplace = (
+        laplace_cov(layout, found, pairs, length_scale) if needed else None
+    )  # (flat covariance, sds)
     noise = None if spec is None else noise_table(problem, layout, found.flat, laplace[0])
     posterior = datatree(
         problem,

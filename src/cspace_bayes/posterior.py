@@ -29,6 +29,7 @@ import numpy as np
 from scipy.optimize import least_squares, minimize
 
 from cspace_bayes.anchors import Anchors, from_anchored, make_anchors, to_anchored
+from cspace_bayes.dependence import one_surface
 from cspace_bayes.likelihood import (
     Layout,
     constraint_params,
@@ -600,7 +601,9 @@ def _newton(value, grad_hess, x, f, floor: float, max_steps: int):
     return x, f, decrement, steps
 
 
-def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
+def laplace_cov(
+    layout: Layout, mode: Mode, pairs=None, length_scale=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Laplace covariance of the flat vector and sds of every constraint's (b, c, d, e, f).
 
     The flat covariance is the inverse Hessian of the negative log posterior; the
@@ -609,8 +612,24 @@ def laplace_cov(layout: Layout, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
     reported in :attr:`Mode.message`), each negative curvature is flipped to its
     absolute value, as in the saddle-free Newton step, so that the covariance is a
     valid one: an approximation, of a point that is only nearly a mode.
+
+    Where ``pairs`` (a :class:`~cspace_bayes.dependence.Dependence` at ``mode``) has
+    a dependent pair, the Hessian is taken at the same point with each state that
+    holds one as one C-surface (:func:`~cspace_bayes.dependence.one_surface`;
+    ``length_scale`` is then needed for the prior's part): the first-order
+    likelihood's curvature there is that of a residual it takes as noise-free, which
+    pins the features far beyond what the data say (on the catalogue's training
+    scene 14, sds of 0.04 mm where the KCR bound at the truth is 159–1000 mm; with
+    the state as one surface, 146–1000 mm).
     """
-    cov = covariance(mode.hessian)
+    hessian = mode.hessian
+    if pairs is not None and pairs.dependent.any():
+        if length_scale is None:
+            raise ValueError("laplace_cov needs the prior's length_scale at a dependent pair")
+        hessian = np.asarray(
+            _objective_grad_hess(mode.flat, one_surface(layout, pairs), length_scale)[1]
+        )
+    cov = covariance(hessian)
     return cov, constraint_sd(layout, mode.flat, cov)
 
 
