@@ -188,15 +188,20 @@ def one_surface(layout: Layout, table: Dependence) -> Layout:
             drop.setdefault(state, set()).add(_weaker(layout, j, k)[0])
     if not drop:
         return layout
-    reduced = {
-        g.constraints: tuple(c for c in g.constraints if c not in drop[g.label])
-        for g in layout.groups
-        if g.label in drop
-    }
     groups = tuple(
-        dataclasses.replace(g, constraints=reduced.get(g.constraints, g.constraints))
+        dataclasses.replace(
+            g, constraints=tuple(c for c in g.constraints if c not in drop[g.label])
+        )
+        if g.label in drop
+        else g
         for g in layout.groups
     )
+    # the same states as alternatives, which name them by their constraints
+    reduced = {
+        g.constraints: new.constraints
+        for g, new in zip(layout.groups, groups, strict=True)
+        if g.label in drop
+    }
     plain = layout.replace(robust=None, robust_samples=None).with_groups(groups)
     if layout.robust_samples is None:
         return plain.replace(robust=layout.robust, nuisance=layout.nuisance)
