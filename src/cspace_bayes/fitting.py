@@ -172,6 +172,7 @@ def fit(
         )
     dependent = dependent_text(pairs, problem.constraints)
     if dependent:
+        sds = " (the Laplace sds take each such state as one surface)" * (method == "map")
         issues.append(
             (
                 "dependent",
@@ -179,9 +180,8 @@ def fit(
                 f"at the mode found, {'; '.join(dependent)} are one C-surface at their data, "
                 "where the model's distance to a state's intersection fails, and a search "
                 "started again could not part them: do not trust those constraints' "
-                "estimates (the Laplace sds take each such state as one surface); check the "
-                "states' contact labels, or demonstrate them over more configurations; see "
-                "flags.csv",
+                f"estimates{sds}; check the states' contact labels, or demonstrate them over "
+                "more configurations; see flags.csv",
             )
         )
     params = np.array(constraint_params(layout, found.flat))

@@ -227,7 +227,11 @@ def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateF
     ``plain`` is no better a point for it, and on corrupted data it is the point
     the corrupted samples pulled it to. Holding does not make the held features'
     Laplace sds trustworthy: they are the curvature at a point that is not a mode in
-    them (docs/robustness.md, "Holding a pair made one").
+    them. Where the held pair is still dependent at the end, map's Laplace
+    covariance takes its state as one surface
+    (:func:`~cspace_bayes.posterior.laplace_cov`), and on the training fits that
+    held a pair this left no constraint more than 4 sds off (docs/robustness.md,
+    "Holding a pair made one").
 
     Returns the mode, with what was held in its message, and its state fit and
     dependence, both judged on the samples that their labels explain.
