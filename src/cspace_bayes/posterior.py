@@ -59,6 +59,7 @@ __all__ = [
     "length_scales",
     "log_posterior",
     "log_prior",
+    "prior_bounded_covariance",
     "prior_floor",
     "prior_scales",
     "profile_widening",
@@ -620,17 +621,46 @@ def laplace_cov(
     likelihood's curvature there is that of a residual it takes as noise-free, which
     pins the features far beyond what the data say (on the catalogue's training
     scene 14, sds of 0.04 mm where the KCR bound at the truth is 159–1000 mm; with
-    the state as one surface, 146–1000 mm).
+    the state as one surface, 146–1000 mm). The point is not a mode of that
+    posterior, so no direction is left wider than the prior
+    (:func:`prior_bounded_covariance`).
     """
-    hessian = mode.hessian
-    if pairs is not None and pairs.dependent.any():
-        if length_scale is None:
-            raise ValueError("laplace_cov needs the prior's length_scale at a dependent pair")
-        hessian = np.asarray(
-            _objective_grad_hess(mode.flat, one_surface(layout, pairs), length_scale)[1]
-        )
-    cov = covariance(hessian)
+    if pairs is None or not pairs.dependent.any():
+        cov = covariance(mode.hessian)
+        return cov, constraint_sd(layout, mode.flat, cov)
+    if length_scale is None:
+        raise ValueError("laplace_cov needs the prior's length_scale at a dependent pair")
+    hessian = _objective_grad_hess(mode.flat, one_surface(layout, pairs), length_scale)[1]
+    cov = prior_bounded_covariance(layout, np.asarray(hessian), length_scale)
     return cov, constraint_sd(layout, mode.flat, cov)
+
+
+def prior_bounded_covariance(layout: Layout, hessian, length_scale) -> np.ndarray:
+    r"""The covariance :math:`|H|^{-1}` with no direction wider than the prior makes it.
+
+    In coordinates scaled by the prior's widths :math:`w` (each length's :math:`L_p`,
+    each angle's :math:`\pi/\sqrt 3`, the sd of the uniform distribution on the circle,
+    and 1 for any nuisance parameter), every curvature of the Hessian is flipped to its
+    absolute value and floored at 1 (:func:`saddle_free`): for a point that is not a
+    mode of the posterior whose Hessian this is, where curvatures may be negative or
+    cancel to almost nothing.
+
+    Examples
+    --------
+    >>> from cspace_bayes.simulate import example_problem
+    >>> from cspace_bayes.problem import make_layout
+    >>> layout = make_layout(example_problem())  # a vertex and two edges
+    >>> cov = prior_bounded_covariance(layout, np.diag([4e6, 4e6, 1e-9, 1e6, -1e-9, 1e-9]), 1.0)
+    >>> np.sqrt(np.diag(cov)).round(4).tolist()  # edge 10's b, edge 8's b and angle: the prior's
+    [0.0005, 0.0005, 1.0, 0.001, 1.0, 1.8138]
+    """
+    width = np.ones(len(hessian))
+    width[layout.length_index] = length_scales(layout, length_scale)
+    width[layout.angle_index] = math.pi / math.sqrt(3.0)
+    values, vectors = saddle_free(hessian * np.outer(width, width), 1.0)
+    scaled = (vectors / values) @ vectors.T
+    cov = scaled * np.outer(width, width)
+    return 0.5 * (cov + cov.T)
 
 
 #: Draws of the Laplace approximation that ``map`` stores as its posterior.
