@@ -246,6 +246,8 @@ def main():
     parser.add_argument("--spindle", action="store_true", help="the spindle, not the catalogue")
     parser.add_argument("--summary", action="store_true", help="only the pooled figures")
     args = parser.parse_args()
+    if not args.summary and (args.first_seed is None or args.count is None):
+        parser.error("give FIRST_SEED and COUNT (the spindle's noise seeds with --spindle)")
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.summary:
         for seed in range(args.first_seed, args.first_seed + args.count):
