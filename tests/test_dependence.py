@@ -232,3 +232,39 @@ def test_a_fit_whose_surfaces_stay_one_warns(monkeypatch):
     names = {w.category.__name__ for w in caught}
     assert "MisfitWarning" in names
     assert names <= {"DependentWarning", "MisfitWarning", "UndeterminedWarning"}
+
+
+@pytest.mark.slow
+def test_a_robust_fit_whose_surfaces_stay_one_takes_the_state_as_one_surface(monkeypatch):
+    # The robust search made to end with the wall on the floor and the corner's two
+    # surfaces judged one (on all its samples: at this point the mixture itself explains
+    # the corner by the floor alone, so the samples it keeps hold no pair): map's
+    # Laplace sds are those of the robust posterior with state 28 as the floor's contact
+    # alone, at the same point.
+    import cspace_bayes.fitting as fitting_module
+    from cspace_bayes.fitting import robust_settings
+    from cspace_bayes.misfit import state_fit
+    from cspace_bayes.robust import explained_layout
+
+    plain = corner_data(with_wall=False)
+    task = dataclasses.replace(plain.task, robust=True, noise_scales="inferred")
+    problem = build_problem(task, plain.demos)
+    spec = robust_settings(problem)
+    layout = make_layout(problem, robust=spec)
+    x = np.r_[on_the_floor(initial_flat(layout, TRUTH, 1.0)), initial_nuisance(spec)]
+    stuck = Mode(x, np.asarray(_objective_grad_hess(x, layout, 1.0)[1]), True, "", 0, 0.0)
+    assert not dependence(explained_layout(layout, x), x[: layout.size]).dependent.any()
+    pairs = dependence(make_layout(problem), x[: layout.size])
+    assert list(pairs.dependent) == [True]
+    found = (stuck, state_fit(make_layout(problem), x[: layout.size]), pairs)
+    monkeypatch.setattr(fitting_module, "robust_mode", lambda *args: found)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = fit(problem, "map")
+    assert result.sd[1, 0] > 0.5  # b-8's b: no data reach edge 8 where the corner is one
+    alone = make_layout(floor_alone(problem), robust=spec)
+    y = np.r_[x[:4], x[layout.size :]]
+    mode = Mode(y, np.asarray(_objective_grad_hess(y, alone, 1.0)[1]), True, "", 0, 0.0)
+    np.testing.assert_allclose(result.sd[:1], laplace_cov(alone, mode)[1], rtol=1e-6)
+    flags = check(result, advise_flagged=False).set_index("constraint")
+    assert "the Laplace sds take that state as one surface" in flags.reasons["b-8"]
