@@ -202,9 +202,9 @@ def one_surface(layout: Layout, table: Dependence) -> Layout:
         for g, new in zip(layout.groups, groups, strict=True)
         if g.label in drop
     }
-    plain = layout.replace(robust=None, robust_samples=None).with_groups(groups)
+    reduced_layout = layout.with_groups(groups)
     if layout.robust_samples is None:
-        return plain.replace(robust=layout.robust, nuisance=layout.nuisance)
+        return reduced_layout
     # Each sample's alternative state, in the order of the groups, with the same states
     # taken as one surface.
     keys = [
@@ -214,5 +214,5 @@ def one_surface(layout: Layout, table: Dependence) -> Layout:
     others = [None if o is None else reduced.get(o, o) for o in others]
     start = np.cumsum([0] + [len(g.q) for g in groups])
     alternatives = [others[a:b] for a, b in itertools.pairwise(start)]
-    samples = robust_samples(plain, alternatives, mixture=layout.robust.mixture)
-    return plain.replace(robust=layout.robust, robust_samples=samples, nuisance=layout.nuisance)
+    samples = robust_samples(reduced_layout, alternatives, mixture=layout.robust.mixture)
+    return reduced_layout.replace(robust_samples=samples)

@@ -278,9 +278,8 @@ def fit(
     draws_ = np.array(samples.params)
     draws_[:, :, flips] = flip(draws_[:, :, flips])
     needed = spec is not None or samples.loose_constraints
-    laplace = (
-        laplace_cov(layout, found, pairs, length_scale) if needed else None
-    )  # (flat covariance, sds)
+    # the Laplace approximation's (flat covariance, sds)
+    laplace = laplace_cov(layout, found, pairs, length_scale) if needed else None
     noise = None if spec is None else noise_table(problem, layout, found.flat, laplace[0])
     posterior = datatree(
         problem,

@@ -619,11 +619,9 @@ def laplace_cov(
     holds one as one C-surface (:func:`~cspace_bayes.dependence.one_surface`;
     ``length_scale`` is then needed for the prior's part): the first-order
     likelihood's curvature there is that of a residual it takes as noise-free, which
-    pins the features far beyond what the data say (on the catalogue's training
-    scene 14, sds of 0.04 mm where the KCR bound at the truth is 159–1000 mm; with
-    the state as one surface, 146–1000 mm). The point is not a mode of that
-    posterior, so no direction is left wider than the prior
-    (:func:`prior_bounded_covariance`).
+    pins the features far beyond what the data say (docs/model.md, pipeline step 4).
+    The point is not a mode of that posterior, so no direction is left wider than
+    the prior (:func:`prior_bounded_covariance`).
     """
     if pairs is None or not pairs.dependent.any():
         cov = covariance(mode.hessian)
@@ -641,7 +639,7 @@ def prior_bounded_covariance(layout: Layout, hessian, length_scale) -> np.ndarra
     In coordinates scaled by the prior's widths :math:`w` (each length's :math:`L_p`,
     each angle's :math:`\pi/\sqrt 3`, the sd of the uniform distribution on the circle,
     and 1 for any nuisance parameter), every curvature of the Hessian is flipped to its
-    absolute value and floored at 1 (:func:`saddle_free`): for a point that is not a
+    absolute value and floored at 1 (:func:`covariance`): for a point that is not a
     mode of the posterior whose Hessian this is, where curvatures may be negative or
     cancel to almost nothing.
 
@@ -657,10 +655,8 @@ def prior_bounded_covariance(layout: Layout, hessian, length_scale) -> np.ndarra
     width = np.ones(len(hessian))
     width[layout.length_index] = length_scales(layout, length_scale)
     width[layout.angle_index] = math.pi / math.sqrt(3.0)
-    values, vectors = saddle_free(hessian * np.outer(width, width), 1.0)
-    scaled = (vectors / values) @ vectors.T
-    cov = scaled * np.outer(width, width)
-    return 0.5 * (cov + cov.T)
+    scale = np.outer(width, width)
+    return covariance(hessian * scale, 1.0) * scale
 
 
 #: Draws of the Laplace approximation that ``map`` stores as its posterior.
