@@ -175,7 +175,7 @@ def test_a_trust_region_run_that_scipy_cannot_finish_ends_at_its_best_point(monk
     # made one). The run must end at the best point it evaluated, not raise.
     import jax.numpy as jnp
 
-    from cspace_bayes import posterior
+    from cspace_bayes import posterior, trust
 
     def objective(x):
         return jnp.sum((x - 1.0) ** 2)
@@ -188,7 +188,7 @@ def test_a_trust_region_run_that_scipy_cannot_finish_ends_at_its_best_point(monk
             fun(u), jac(u), hess(u)
         raise UnboundLocalError("cannot access local variable 'p'")
 
-    monkeypatch.setattr(posterior, "minimize", failing)
+    monkeypatch.setattr(trust, "minimize", failing)
     start = jnp.array([0.0, 0.0])
     x, f, steps = posterior._trust_region(objective, grad_hess, start, 2 * np.eye(2), 0.0, 50)
     scale = 1 / np.sqrt(2.0)  # u is in coordinates scaled by the Hessian's root

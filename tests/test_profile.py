@@ -40,6 +40,29 @@ def test_the_profile_drop_maximises_over_the_other_coordinates():
     np.testing.assert_allclose(point, [1.5, 1.5**2], atol=1e-6)
 
 
+def undefined_beyond(x):
+    # finite for x1 <= 2 only (the first-order density where two surfaces of a state
+    # become one); the other coordinate's minimum, x1 = 3, lies beyond
+    return 0.5 * x[0] ** 2 + 0.5 * (x[1] - 3) ** 2 + 0.0 * jnp.sqrt(2 - x[1])
+
+
+def test_the_profile_search_refuses_points_where_the_posterior_is_not_finite():
+    # SciPy's trust-exact builds its model at each proposed point: a NaN Hessian there
+    # raised "array must not contain infs or NaNs" (catalogue scenes 2 and 38, --profile)
+    value, grad_hess = derivatives(undefined_beyond)
+    drop, point = profile_drop(value, grad_hess, np.zeros(2), 0, 0.5)
+    assert 1.99 < point[1] <= 2.0 and point[0] == 0.5
+    assert drop == pytest.approx(0.5 * 0.5**2 + 0.5 * (point[1] - 3) ** 2 - 4.5, abs=1e-12)
+
+
+def test_a_profile_that_starts_where_the_posterior_is_not_finite_is_infinite():
+    # the interval that follows can only be too narrow, never wider than the data allow
+    value, grad_hess = derivatives(undefined_beyond)
+    drop, point = profile_drop(value, grad_hess, np.zeros(2), 0, 0.5, warm=np.array([0.0, 2.5]))
+    assert drop == math.inf
+    np.testing.assert_array_equal(point, [0.5, 2.5])
+
+
 def test_a_gaussian_posterior_keeps_its_laplace_intervals():
     value, grad_hess = derivatives(gaussian)
     cov = laplace(gaussian, np.zeros(2))

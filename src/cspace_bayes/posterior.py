@@ -26,7 +26,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import least_squares, minimize
+from scipy.optimize import least_squares
 
 from cspace_bayes.anchors import Anchors, from_anchored, make_anchors, to_anchored
 from cspace_bayes.dependence import one_surface
@@ -45,6 +45,7 @@ from cspace_bayes.robust import (
     nuisance_log_prior,
     robust_derivatives,
 )
+from cspace_bayes.trust import minimize_finite
 
 __all__ = [
     "LAPLACE_DRAWS",
@@ -326,51 +327,22 @@ def _trust_region(value, grad_hess, x, hessian, floor: float, max_steps: int):
     than in the raw coordinates on the simulated spindle).
 
     A proposed point where the objective, its gradient or its Hessian is not
-    finite (far out, two constraints of a state can become dependent) counts as
-    +inf, so the step is refused and the region shrinks. SciPy builds its model at
-    every proposal before testing it, so such a point is given a finite stand-in
-    gradient and Hessian, which are never used.
+    finite (far out, two constraints of a state can become dependent) is refused
+    (:func:`cspace_bayes.trust.minimize_finite`).
 
     Returns the point reached, its objective and the number of steps.
     """
     values, vectors = saddle_free(hessian, floor)
     scale = vectors / np.sqrt(values)
     x0 = np.asarray(x)
-    memory = {}
-    best = [np.inf, np.zeros_like(x0), 0]  # objective, point, evaluations
 
     def evaluate(u):
-        key = u.tobytes()
-        if key not in memory:
-            point = jnp.asarray(x0 + scale @ u)
-            f = float(value(point))
-            g, h = grad_hess(point)
-            g, h = scale.T @ g, scale.T @ h @ scale
-            if not (np.isfinite(f) and np.isfinite(g).all() and np.isfinite(h).all()):
-                f, g, h = np.inf, np.zeros_like(u), np.eye(len(u))
-            memory.clear()
-            memory[key] = f, g, h
-            best[2] += 1
-            if f < best[0]:
-                best[:2] = f, np.array(u)
-        return memory[key]
+        point = jnp.asarray(x0 + scale @ u)
+        g, h = (np.asarray(a) for a in grad_hess(point))
+        return float(value(point)), scale.T @ g, scale.T @ h @ scale
 
-    try:
-        result = minimize(
-            lambda u: evaluate(u)[0],
-            np.zeros_like(x0),
-            jac=lambda u: evaluate(u)[1],
-            hess=lambda u: evaluate(u)[2],
-            method="trust-exact",
-            options={"gtol": 1e-10, "maxiter": max_steps},
-        )
-    except UnboundLocalError:
-        # SciPy's trust-exact subproblem (1.18) returns a step it never set when every
-        # factorisation of one solve fails (a Hessian of curvatures 1e22 and more, next
-        # to two surfaces made one): the run ends at the best point it evaluated.
-        f, u, evaluations = best
-        return jnp.asarray(x0 + scale @ u), float(f), evaluations
-    return jnp.asarray(x0 + scale @ result.x), float(result.fun), int(result.nit)
+    u, f, steps = minimize_finite(evaluate, np.zeros_like(x0), max_steps=max_steps, gtol=1e-10)
+    return jnp.asarray(x0 + scale @ u), f, steps
 
 
 #: The Cauchy loss's scale, in noise sds, of the robust likelihood's least-squares start:

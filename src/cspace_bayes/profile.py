@@ -25,8 +25,9 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import minimize
 from scipy.stats import chi2
+
+from cspace_bayes.trust import minimize_finite
 
 __all__ = ["MIN_WIDENING", "PROFILE_LEVEL", "Widening", "laplace_widening", "profile_drop"]
 
@@ -73,40 +74,32 @@ def profile_drop(objective, grad_hess, mode_flat, j: int, value: float, warm=Non
     ``objective`` and ``grad_hess`` are those of the negative log posterior (a value, and
     the gradient and Hessian, of the whole flat vector); the other coordinates start
     from ``warm`` (default the mode) and follow SciPy's ``trust-exact`` for at most
-    30 steps. A search that ends short gives a drop too large, so the interval that
-    follows is, if anything, too narrow, never wider than the data allow. ``base`` is
-    the objective at the mode, where the caller has it already.
+    30 steps, refusing points where the objective or its derivatives are not finite
+    (:func:`cspace_bayes.trust.minimize_finite`; two surfaces of a state can be one
+    there). A search that ends short gives a drop too large, and a start where the
+    objective is not finite an infinite one, so the interval that follows is, if
+    anything, too narrow, never wider than the data allow. ``base`` is the objective
+    at the mode, where the caller has it already.
     """
     x0 = np.array(mode_flat if warm is None else warm, dtype=np.float64)
     x0[j] = value
     rest = np.delete(np.arange(x0.size), j)
-    memory = {}
 
     def full(u):
         x = x0.copy()
         x[rest] = u
         return jnp.asarray(x)
 
-    def derivatives(u):
-        key = np.asarray(u).tobytes()  # trust-exact asks for both at each point
-        if key not in memory:
-            g, h = grad_hess(full(u))
-            memory.clear()
-            memory[key] = np.asarray(g)[rest], np.asarray(h)[np.ix_(rest, rest)]
-        return memory[key]
+    def evaluate(u):
+        x = full(u)
+        g, h = (np.asarray(a) for a in grad_hess(x))
+        return float(objective(x)), g[rest], h[np.ix_(rest, rest)]
 
-    result = minimize(
-        lambda u: float(objective(full(u))),
-        x0[rest],
-        jac=lambda u: derivatives(u)[0],
-        hess=lambda u: derivatives(u)[1],
-        method="trust-exact",
-        options={"maxiter": _STEPS, "gtol": 1e-6},
-    )
-    point = np.asarray(full(result.x))
+    u, f, _ = minimize_finite(evaluate, x0[rest], max_steps=_STEPS, gtol=1e-6)
+    point = np.asarray(full(u))
     if base is None:
         base = float(objective(jnp.asarray(mode_flat)))
-    return float(result.fun) - base, point
+    return f - base, point
 
 
 def laplace_widening(objective, grad_hess, mode_flat, cov, coordinates, limits) -> Widening:
