@@ -21,6 +21,7 @@ CORE = {
     "anchors",
     "posterior",
     "profile",
+    "trust",
     "kcr",
     "misfit",
     "dependence",
