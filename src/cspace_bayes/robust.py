@@ -394,10 +394,10 @@ def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> 
 
 def _state_terms(xi, jac, hess, pairs, betas, used, noise_var, noise_var0, log_width):
     """Per sample: ``log f_s + 4 log W`` (n,) of one state, and its D² (n,), from its
-    linear-form rows ``xi`` (k, 5, n), ``jac`` (k, 5, 4, n), ``hess`` (k, 5, P, n) at the
-    Hessian's entries ``pairs``,
-    β (k, 5, n) and the slots it uses, ``used`` (k, n) or None for all; ``noise_var0``
-    the stated noise where the scales are inferred, else None. The residuals' mean and
+    linear-form rows ``xi`` (k, 5, n), ``jac`` (k, 5, 4, n) and ``hess`` (k, 5, P, n) at
+    the Hessian's entries ``pairs``, β (k, 5, n) and the slots it uses, ``used`` (k, n)
+    or None for all; ``noise_var0`` the stated noise where the scales are inferred, else
+    None. The residuals' mean and
     covariance are those of the plain likelihood, to second order in the noise
     (:func:`cspace_bayes.likelihood.second_order`). A state with no slot used is free
     space: the glitch's density, 0."""
