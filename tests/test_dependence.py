@@ -190,12 +190,10 @@ def test_the_search_leaves_a_point_where_two_surfaces_are_one(monkeypatch):
     assert len(calls) == 5  # the first search, then four restarts
     # the first-order distance fails at such a point, so state 28 also looks misfit
     # there, and the misfit states' features move too
-    text = f"(log posterior {stuck.log_posterior:.4f}, a dependent pair); searched again with "
-    assert text in found.message
+    assert "(log posterior -46.4235, a dependent pair); searched again with " in found.message
     want = "(misfit 28; dependent b-10 and b-8 (state 28)); moved on a grid from the start: "
     assert want in found.message
-    assert f"kept: log posterior {best.log_posterior:.4f}" in found.message
-    assert stuck.log_posterior - best.log_posterior == pytest.approx(50)
+    assert "kept: log posterior -96.4235" in found.message
     assert found.log_posterior == pytest.approx(best.log_posterior, abs=1e-9)
     np.testing.assert_allclose(found.flat[:4], best.flat[:4], atol=1e-7)
     # edge 8: the same line, its normal either way, b at 0. Neither is determined (the

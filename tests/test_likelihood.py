@@ -1,5 +1,4 @@
-"""The likelihood against the exact distance to the C-surfaces and against simulated noise,
-and the KCR bound."""
+"""The first-order likelihood against the exact distance to the C-surfaces, and the KCR bound."""
 
 import dataclasses
 import math
@@ -12,15 +11,7 @@ import pytest
 from cspace_bayes import build_problem
 from cspace_bayes.data import demonstrations_from_frame
 from cspace_bayes.kcr import fisher_information, kcr_bound
-from cspace_bayes.likelihood import (
-    constraint_params,
-    likelihood_derivatives,
-    log_likelihood,
-    noise_covariance,
-    second_order,
-    whitened_residuals,
-)
-from cspace_bayes.models import MODELS
+from cspace_bayes.likelihood import constraint_params, likelihood_derivatives, log_likelihood
 from cspace_bayes.posterior import _gradient_and_hessian, initial_flat
 from cspace_bayes.problem import make_layout
 from cspace_bayes.projection import project
@@ -59,31 +50,6 @@ def thin_truth(spindle, thin):
     return spindle.truth.set_index("constraint").loc[list(thin.constraints)].to_numpy()
 
 
-def test_second_order_terms_are_the_residuals_bias_and_variance_under_noise():
-    # A vertex 8 m out along its edge's normal (a fit that slid, training scene 10) under
-    # 0.5° of θ noise: there ∂φ/∂θ = 0 and ∂²φ/∂θ² = -8 m, so the gradient taken at the
-    # measured configuration overstates the residual's variance, by ½ tr(HΣHΣ), and the
-    # residual has a bias ½ tr(HΣ); second_order gives both, to Monte Carlo error
-    # (200 000 draws: 0.3 % of a variance, 0.002 sd of a mean).
-    model = MODELS["body_vertex_edge"]
-    params = jnp.array([8.0, 4.8, 6.4, 0.6, 0.8])  # (c, d) = 8 n, b = 8
-    noise_var = np.array([0.3e-3, 0.3e-3, math.radians(0.5), 1e-3]) ** 2
-    q_true = jnp.zeros(4)
-    assert abs(float(model.phi(q_true, params))) < 1e-12
-    rng = np.random.default_rng(0)
-    q = q_true + rng.normal(size=(200_000, 4)) * np.sqrt(noise_var)
-    r = jax.vmap(model.phi, (0, None))(q, params)
-    g = jax.vmap(jax.grad(model.phi), (0, None))(q, params)
-    h = jax.vmap(jax.hessian(model.phi), (0, None))(q, params)
-    first = np.asarray(noise_covariance(g.T[None], noise_var))[0, 0]
-    r_hat, v = (np.asarray(a) for a in second_order(r[None], g.T[None], h.T[None], noise_var))
-    variance = float(np.var(r))
-    assert first.mean() / variance > 1.3  # the first-order variance, about 1.7 times here
-    assert v[0, 0].mean() / variance == pytest.approx(1.0, abs=0.01)
-    assert abs(r_hat.mean()) < 0.005 * math.sqrt(variance)  # unbiased
-    assert abs(float(np.mean(r))) > 0.05 * math.sqrt(variance)  # the bias removed
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["joint", "independent"])
 def test_layout_reproduces_every_constraint(problem, truth, mode):
@@ -120,19 +86,9 @@ def test_noise_free_data_have_zero_misfit_at_the_truth(spindle, problem, truth):
     clean = build_problem(spindle.task, demonstrations_from_frame(df, spindle.task))
     layout = make_layout(clean, "joint")
     flat = jnp.asarray(true_flat(layout, truth))
-
-    def first_order(x):  # the squared distances of the residuals alone
-        return -0.5 * sum(jnp.sum(e**2) for e in whitened_residuals(layout, x, first_order=True))
-
-    value, grad = jax.jit(jax.value_and_grad(first_order))(flat)
+    value, grad = jax.jit(jax.value_and_grad(lambda x: log_likelihood(layout, x)))(flat)
     assert abs(float(value)) < 1e-12
     assert np.max(np.abs(grad)) < 1e-6
-    # The likelihood itself takes the stated noise's bias, ½ tr(HΣ), off the residuals:
-    # noise-free data sit that far from where noisy data would, about a thousandth of a
-    # sd here (mean D² 1e-6: θ's noise of 0.15° on lever arms under a metre).
-    samples = sum(len(g.q) for g in layout.groups if g.constraints)
-    mean_d2 = -2 * float(jax.jit(lambda x: log_likelihood(layout, x))(flat)) / samples
-    assert 1e-8 < mean_d2 < 1e-4
 
 
 @pytest.mark.slow
@@ -140,12 +96,7 @@ def test_first_order_term_is_the_exact_mahalanobis_distance_to_the_intersection(
     """Against the exact nearest point on M_i (projection in the metric of Σ)."""
     layout = make_layout(thin, "joint", fast=False)  # per-group terms, in group order
     flat = jnp.asarray(true_flat(layout, thin_truth))
-
-    def first_order_terms(x):
-        whitened = whitened_residuals(layout, x, first_order=True)
-        return [-0.5 * jnp.sum(e**2, axis=1) for e in whitened]
-
-    terms = jax.jit(first_order_terms)(flat)
+    terms = jax.jit(lambda x: log_likelihood(layout, x, per_sample=True))(flat)
     params = constraint_params(layout, flat)
     sigma = jnp.diag(jnp.asarray(layout.noise_var))
     # One group of each size (1, 2 and 3 constraints) keeps the test quick.

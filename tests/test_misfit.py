@@ -96,10 +96,9 @@ def test_at_the_truth_every_state_fits_as_the_noise_says():
     np.testing.assert_allclose(
         table.p_value, chi2.sf(table.mean_d2 * table.samples, table.samples), rtol=1e-12
     )
-    # noise-free data lie on the surfaces: their D² is the square of the bias that the
-    # stated noise would give them (½ tr(HΣ), θ's noise on a lever arm), in noise sds
+    # noise-free data lie on the surfaces
     layout = make_layout(three_data(3, noise=False))
-    assert 0 < state_fit(layout, initial_flat(layout, TRUTH, 1.0)).mean_d2.max() < 1e-6
+    assert state_fit(layout, initial_flat(layout, TRUTH, 1.0)).mean_d2.max() < 1e-20
 
 
 def far_start_local_mode():

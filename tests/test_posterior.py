@@ -84,15 +84,9 @@ TRUTH = np.array([FLOOR, WALL])
 
 def test_map_recovers_noise_free_data_exactly():
     # The prior pulls the mode by ~1e-3 posterior sd (~1e-6 m); with a negligible prior
-    # the mode is the likelihood's maximum, where every residual less its second-order
-    # bias is 0. For a vertex on an edge the bias is -½σθ² n·R(θ)(c, d) (θ's noise
-    # shortens the measured lever arm: E[cos ε] = 1 - σθ²/2), so noise-free data put
-    # the vertex at the truth divided by 1 + σθ²/2, and everything else at the truth.
+    # the mode is the likelihood's maximum, which noise-free data put at the truth.
     result = fit(small_data(0, noise=False, length_scale=1e4), "map")
-    expected = TRUTH.copy()
-    expected[:, 1:3] /= 1 + NOISE[2] ** 2 / 2
-    np.testing.assert_allclose(result.params, expected, rtol=0, atol=1e-9)
-    assert np.abs(result.params - TRUTH).max() > 1e-7  # the bias is there
+    np.testing.assert_allclose(result.params, TRUTH, atol=1e-9)
     assert result.mode.success
     assert result.orientation == ("approach", "approach")
 

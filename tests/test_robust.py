@@ -85,14 +85,11 @@ def test_at_the_stated_noise_the_scales_change_nothing(clean):
     a = model_log_likelihood(fixed, jnp.asarray(x))
     b = model_log_likelihood(free, jnp.asarray(np.r_[x, 0.0, 0.0, 0.0]))
     assert float(a) == pytest.approx(float(b), rel=1e-12)
-    # Scales of 2: the D² of a noise twice the stated, which to first order is a fourth
-    # (the second-order terms scale with the noise's variance and its square).
+    # Twice the noise: D² falls fourfold, and the density's normalisation pays log 2 per
+    # sample (one constraint each, so one normal direction).
     terms = component_terms(free, jnp.asarray(np.r_[x, np.log(2.0) * np.ones(3)]))[1]
-    doubled = fixed.replace(noise_var=4 * fixed.noise_var)
-    np.testing.assert_allclose(terms, component_terms(doubled, jnp.asarray(x))[1], rtol=1e-10)
     plain = component_terms(fixed, jnp.asarray(x))[1]
-    np.testing.assert_allclose(terms, plain / 4, rtol=0.01, atol=1e-4)
-    assert not np.allclose(terms, plain / 4, rtol=1e-6)
+    np.testing.assert_allclose(terms, plain / 4, rtol=1e-10)
 
 
 def _custom_alternatives(layout):

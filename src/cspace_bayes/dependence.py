@@ -1,11 +1,10 @@
 r"""Whether two constraints of a state have become one C-surface at its data.
 
 The likelihood (:mod:`cspace_bayes.likelihood`) takes each sample's squared
-Mahalanobis distance to the intersection :math:`M_i` of its state's C-surfaces,
-:math:`\hat r_i^\top V_i^{-1} \hat r_i` (to first order
-:math:`r_i^\top (G_i \Sigma G_i^\top)^{-1} r_i`). Where two surfaces of
+Mahalanobis distance to the intersection :math:`M_i` of its state's C-surfaces, to
+first order: :math:`r_i^\top (G_i \Sigma G_i^\top)^{-1} r_i`. Where two surfaces of
 a state nearly coincide, their gradients in q are nearly parallel at the data, the
-intersection runs off along the direction in which they differ, and the model's
+intersection runs off along the direction in which they differ, and the first-order
 distance is no longer a distance to anything: its limit as the two surfaces meet
 depends on the direction they come from, and the Hessian grows without bound. A
 mode search can stop at such a point, which is not a mode of the model;
@@ -158,7 +157,7 @@ def one_surface(layout: Layout, table: Dependence) -> Layout:
 
     Where two surfaces of a state nearly coincide, one combination of the two
     residuals has almost no noise (:math:`G_i\Sigma G_i^\top` is nearly singular),
-    so the likelihood takes it as measured almost exactly, and its
+    so the first-order likelihood takes it as measured almost exactly, and its
     curvature pins every feature that moves the pair apart, and those of every
     constraint sharing one with them, far beyond what the data say. With the state
     as one surface, those samples say what one surface's samples say. With the robust

@@ -1,8 +1,7 @@
 r"""The accuracy limit: the KCR (Kanatani–Cramér–Rao) bound of every parameter.
 
-For the likelihood of :mod:`cspace_bayes.likelihood` to first order in the noise
-(the bound is a small-noise limit), the Fisher information of the flat parameter
-vector is
+For the first-order likelihood of :mod:`cspace_bayes.likelihood`, the Fisher
+information of the flat parameter vector is
 
 .. math::
 
@@ -58,8 +57,9 @@ def _information(x, layout: Layout):
     argument, not a captured constant."""
 
     def residuals(x):
-        whitened = whitened_residuals(layout, x, hold_covariance=True, first_order=True)
-        return jnp.concatenate([jnp.ravel(e) for e in whitened])
+        return jnp.concatenate(
+            [jnp.ravel(e) for e in whitened_residuals(layout, x, hold_covariance=True)]
+        )
 
     jac = jax.jacfwd(residuals)(x)  # (N, P)
     return jac.T @ jac

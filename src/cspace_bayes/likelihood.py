@@ -4,18 +4,16 @@ A measured configuration is :math:`q_i = \bar q_i + \varepsilon_i`,
 :math:`\varepsilon_i \sim N(0, \Sigma)`, and :math:`\bar q_i` lies on the
 intersection :math:`M_i` of the C-surfaces of its state. Integrating
 :math:`\bar q_i` out under a prior uniform on :math:`M_i` in the metric of
-:math:`\Sigma` gives
+:math:`\Sigma` gives, to first order in the noise,
 
 .. math::
 
-    \log p(q_i \mid \theta) = -\tfrac12\, \hat r_i^\top V_i^{-1} \hat r_i + c,
+    \log p(q_i \mid \theta) = -\tfrac12\, r_i^\top (G_i \Sigma G_i^\top)^{-1} r_i + c,
 
 the squared Mahalanobis distance from :math:`q_i` to :math:`M_i`, with
-:math:`\hat r_i` the vector of the state's φ at :math:`q_i` less its noise bias and
-:math:`V_i` its covariance, to second order in the noise (:func:`second_order`; to
-first order they are :math:`r_i` and :math:`G_i \Sigma G_i^\top`,
-:math:`G_i = \partial r_i / \partial q`, from JAX). There is deliberately **no**
-:math:`-\tfrac12\log\det V_i` term: that normalises the density
+:math:`r_i` the vector of the state's φ at :math:`q_i` and
+:math:`G_i = \partial r_i / \partial q` (from JAX). There is deliberately **no**
+:math:`-\tfrac12\log\det(G_i\Sigma G_i^\top)` term: that normalises the density
 of :math:`r_i`, not of :math:`q_i`, and grows without bound when two
 constraints of a state become dependent. The approximation holds while the
 noise is small beside the lever arms and the surfaces' radii of curvature
@@ -37,22 +35,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from cspace_bayes.models import Feature
-from cspace_bayes.rows import hessian_in_q, jacobian_in_q, map_rows
+from cspace_bayes.rows import jacobian_in_q, map_rows
 
 __all__ = [
-    "HESSIAN_PAIRS",
     "Batch",
     "Group",
     "Layout",
     "arrange",
     "constraint_params",
     "constraint_sd",
-    "hessian_pairs",
     "likelihood_derivatives",
     "log_likelihood",
     "noise_covariance",
-    "second_order",
-    "second_order_entries",
     "squared_distances",
     "state_gradients",
     "state_residual",
@@ -81,10 +75,8 @@ class Batch:
     each run's constraint indices (k,) and its length, and ``members`` the index
     in ``Layout.groups`` of each group whose samples follow one another here.
     ``xi[j]`` (5, n) is each sample's j-th constraint's :math:`\xi(q_i)` and
-    ``jac[j]`` (5, 4, n) its :math:`\partial\xi/\partial q` and ``hess[j]`` (5, P, n)
-    the entries ``pairs`` of its :math:`\partial^2\xi/\partial q^2` (JAX; the others
-    are zero), so that :math:`r_j = \xi_j^\top\beta_j`, :math:`G_j = \beta_j^\top J_j`
-    and :math:`H_j = \beta_j^\top K_j` exactly. Each
+    ``jac[j]`` (5, 4, n) its :math:`\partial\xi/\partial q` (JAX), so that
+    :math:`r_j = \xi_j^\top\beta_j` and :math:`G_j = \beta_j^\top J_j` exactly. Each
     sample's β comes from broadcasting over its run (static), so no traced index is
     needed.
     """
@@ -93,8 +85,6 @@ class Batch:
     members: tuple[int, ...] = dataclasses.field(metadata={"static": True})  # groups, in order
     xi: np.ndarray  # (k, 5, n)
     jac: np.ndarray  # (k, 5, 4, n)
-    hess: np.ndarray  # (k, 5, P, n)
-    pairs: tuple[tuple[int, int], ...] = dataclasses.field(metadata={"static": True})
 
     def slot_betas(self, betas_t, j: int):
         """β of every sample's j-th constraint, (5, n), from ``betas_t`` (5, m)."""
@@ -266,14 +256,7 @@ def _batches(groups, models) -> tuple[Batch, ...]:
     where = {id(g): slice(a, b) for g, a, b in zip(groups, start[:-1], start[1:], strict=True)}
     every_q = np.concatenate([g.q for g in groups]) if groups else np.zeros((0, 4))
     forms = {m.linear_form.xi for m in models}
-    moments = {
-        xi: (
-            map_rows(xi, every_q),
-            map_rows(jacobian_in_q(xi), every_q),
-            map_rows(hessian_in_q(xi), every_q),
-        )
-        for xi in forms
-    }
+    moments = {xi: (map_rows(xi, every_q), map_rows(jacobian_in_q(xi), every_q)) for xi in forms}
     out = []
     for k in sorted({len(g.constraints) for g in groups}):
         order = sorted(
@@ -287,27 +270,20 @@ def _batches(groups, models) -> tuple[Batch, ...]:
                 runs[-1][1] += len(g.q)
             else:
                 runs.append([g.constraints, len(g.q)])
-        xi, jac, hess = ([[] for _ in range(k)] for _ in range(3))
+        xi, jac = [[] for _ in range(k)], [[] for _ in range(k)]
         for g in members:
             for j, m in enumerate(g.constraints):
-                values, derivatives, second = moments[models[m].linear_form.xi]
+                values, derivatives = moments[models[m].linear_form.xi]
                 xi[j].append(values[where[id(g)]])  # (n, 5)
                 jac[j].append(derivatives[where[id(g)]])  # (n, 5, 4)
-                hess[j].append(second[where[id(g)]])  # (n, 5, 4, 4)
         xi = np.stack([np.concatenate(x).T for x in xi])
         jac = np.stack([np.moveaxis(np.concatenate(x), 0, -1) for x in jac])
-        hess = np.stack([np.moveaxis(np.concatenate(x), 0, -1) for x in hess])  # (k, 5, 4, 4, n)
-        pairs = hessian_pairs(hess)
-        rows_p, cols_q = (np.array([pair[i] for pair in pairs], dtype=int) for i in (0, 1))
-        hess = hess[:, :, rows_p, cols_q]  # (k, 5, P, n)
         out.append(
             Batch(
                 runs=tuple((tuple(c), n) for c, n in runs),
                 members=tuple(order),
                 xi=np.ascontiguousarray(xi),
                 jac=np.ascontiguousarray(jac),
-                hess=np.ascontiguousarray(hess),
-                pairs=pairs,
             )
         )
     return tuple(out)
@@ -360,69 +336,6 @@ def noise_covariance(g, noise_var):
     return (g[:, None] * g[None, :] * noise_var[:, None]).sum(axis=2)
 
 
-def second_order(r, g, h, noise_var):
-    r"""The residuals' mean and covariance to second order in the noise, from their
-    values ``r`` (k, n), gradients ``g`` (k, 4, n) and Hessians ``h`` (k, 4, 4, n) in q
-    at the measured configurations (sample axis last) and the noise variances
-    :math:`\Sigma` (4,): the residuals less their bias, and their covariance,
-
-    .. math::
-
-        \hat r_a = r_a - \tfrac12 \operatorname{tr}(H_a \Sigma), \qquad
-        V_{ab} = g_a^\top \Sigma g_b - \tfrac12 \operatorname{tr}(H_a \Sigma H_b \Sigma).
-
-    At the true configuration a residual is 0 and its gradient :math:`\bar g`; at the
-    measured one :math:`q = \bar q + \varepsilon` its mean is
-    :math:`\tfrac12\operatorname{tr}(H\Sigma)` and its covariance
-    :math:`\bar g_a^\top\Sigma\bar g_b + \tfrac12\operatorname{tr}(H_a\Sigma H_b\Sigma)`,
-    while the gradients at :math:`q`, :math:`g = \bar g + H\varepsilon`, give
-    :math:`E[g_a^\top\Sigma g_b] = \bar g_a^\top\Sigma\bar g_b +
-    \operatorname{tr}(H_a\Sigma H_b\Sigma)`. Without the corrections a surface whose
-    gradient the noise moves (a vertex far out along an edge, a long lever arm for
-    θ's noise) has its covariance overstated, and a fit can slide its features outward
-    to explain the data better than their noise allows.
-
-    Examples
-    --------
-    φ = y², measured at y = 1 with unit noise: the residual 1 less its bias 1, and the
-    squared gradient 4 less ½·tr(HΣHΣ) = 2.
-
-    >>> import numpy as np
-    >>> h = np.zeros((1, 4, 4, 1)); h[0, 0, 0, 0] = 2.0
-    >>> g = np.zeros((1, 4, 1)); g[0, 0, 0] = 2.0
-    >>> r_hat, v = second_order(np.ones((1, 1)), g, h, np.ones(4))
-    >>> float(r_hat[0, 0]), float(v[0, 0, 0])
-    (0.0, 2.0)
-    """
-    entries = jnp.stack([h[:, p, q] for p, q in HESSIAN_PAIRS], axis=1)
-    return second_order_entries(r, g, entries, HESSIAN_PAIRS, noise_var)
-
-
-#: The entries (p, q), p ≤ q, of a symmetric 4 × 4 Hessian in q.
-HESSIAN_PAIRS = tuple((p, q) for p in range(4) for q in range(p, 4))
-
-
-def hessian_pairs(hess) -> tuple[tuple[int, int], ...]:
-    """The entries (p, q), p ≤ q, of the Hessians ``hess`` (..., 4, 4, n) that are not
-    zero for every sample: θ's alone and its products with y, z and δ for the four
-    built-in models, whose ξ is linear in y, z and δ."""
-    hess = np.asarray(hess)
-    return tuple((p, q) for p, q in HESSIAN_PAIRS if np.any(hess[..., p, q, :] != 0))
-
-
-def second_order_entries(r, g, entries, pairs, noise_var):
-    """:func:`second_order` from the Hessians' entries ``pairs`` alone, ``entries``
-    (k, P, n): the others are zero (:func:`hessian_pairs`)."""
-    noise_var = jnp.asarray(noise_var)
-    s = noise_covariance(g, noise_var)
-    if not pairs:
-        return r, s
-    bias = 0.5 * sum(noise_var[p] * entries[:, i] for i, (p, q) in enumerate(pairs) if p == q)
-    weight = jnp.stack([(1.0 if p == q else 2.0) * noise_var[p] * noise_var[q] for p, q in pairs])
-    correction = 0.5 * jnp.einsum("apn,p,bpn->abn", entries, weight, entries)
-    return r - bias, s - correction
-
-
 def _whiten(r, s):
     """:math:`L^{-1} r` with :math:`L L^\\top = s`, sample axis last: r (k, n), s (k, k, n).
 
@@ -467,17 +380,12 @@ def _held(s, hold: bool):
     return jax.lax.stop_gradient(s) if hold else s
 
 
-def _group_whitened(phis, q, params, noise_var, hold=False, first=False):
-    """Whitened residuals of one group from φ and JAX's ∂φ/∂q and ∂²φ/∂q² (any model);
-    to first order in the noise where ``first``."""
+def _group_whitened(phis, q, params, noise_var, hold=False):
+    """Whitened residuals of one group from φ and JAX's ∂φ/∂q (any model)."""
     residual = state_residual(phis, params)
-    r = jax.vmap(residual)(q).T  # (k, n)
-    g = jnp.moveaxis(jax.vmap(jax.jacfwd(residual))(q), 0, -1)  # (k, 4, n)
-    if first:
-        return _whiten(r, _held(noise_covariance(g, noise_var), hold))
-    h = jnp.moveaxis(jax.vmap(jax.hessian(residual))(q), 0, -1)  # (k, 4, 4, n)
-    r, s = second_order(r, g, h, noise_var)
-    return _whiten(r, _held(s, hold))
+    r = jax.vmap(residual)(q)  # (n, k)
+    g = jax.vmap(jax.jacfwd(residual))(q)  # (n, k, 4)
+    return _whiten(r.T, _held(noise_covariance(jnp.moveaxis(g, 0, -1), noise_var), hold))
 
 
 def _sample_betas(batch: Batch, betas_t) -> list:
@@ -491,15 +399,11 @@ def _batch_gradients(batch: Batch, betas):
     return jnp.stack([jnp.sum(batch.jac[j] * b[:, None], axis=0) for j, b in enumerate(betas)])
 
 
-def _batch_whitened(batch: Batch, betas, noise_var, hold=False, first=False):
+def _batch_whitened(batch: Batch, betas, noise_var, hold=False):
     """The same from the precomputed moments; ``betas`` as for :func:`_batch_gradients`."""
     r = jnp.stack([jnp.sum(batch.xi[j] * b, axis=0) for j, b in enumerate(betas)])
     g = _batch_gradients(batch, betas)
-    if first:
-        return _whiten(r, _held(noise_covariance(g, noise_var), hold))
-    h = jnp.stack([jnp.sum(batch.hess[j] * b[:, None], axis=0) for j, b in enumerate(betas)])
-    r, s = second_order_entries(r, g, h, batch.pairs, noise_var)
-    return _whiten(r, _held(s, hold))
+    return _whiten(r, _held(noise_covariance(g, noise_var), hold))
 
 
 def _betas_t(layout: Layout, params):
@@ -543,47 +447,37 @@ def state_gradients(layout: Layout, flat):
     return out
 
 
-def whitened_residuals(
-    layout: Layout, flat, hold_covariance: bool = False, first_order: bool = False
-):
+def whitened_residuals(layout: Layout, flat, hold_covariance: bool = False):
     """Whitened residuals :math:`L_i^{-1} r_i`, a list of (n, k) arrays.
 
     One array per group, in the order of ``layout.groups`` (general path), or one
     per batch of equal ``k`` (fast path).
 
-    Their squares sum to :math:`\\sum_i \\hat r_i^\\top V_i^{-1} \\hat r_i`, the residuals
-    and their covariance to second order in the noise (:func:`second_order`); at the
-    truth each entry is N(0, 1) to that order. With ``first_order``, the first-order
-    terms alone, :math:`r_i` and :math:`V_i = G_i \\Sigma G_i^\\top`. With
-    ``hold_covariance`` the factor :math:`L_i` (:math:`L_i L_i^\\top = V_i`) is held
-    constant under differentiation, so that the Jacobian of the residuals is
-    :math:`L_i^{-1} H_i`
+    Their squares sum to :math:`\\sum_i r_i^\\top (G_i \\Sigma G_i^\\top)^{-1} r_i`; at the
+    truth each entry is N(0, 1) to first order. With ``hold_covariance`` the factor
+    :math:`L_i` (:math:`L_i L_i^\\top = G_i\\Sigma G_i^\\top`) is held constant under
+    differentiation, so that the Jacobian of the residuals is :math:`L_i^{-1} H_i`
     (:math:`H_i = \\partial r_i/\\partial\\text{params}`) and its Gram matrix is the
-    Fisher information of :mod:`cspace_bayes.kcr` (with ``first_order``).
+    Fisher information of :mod:`cspace_bayes.kcr`.
     """
     params = constraint_params(layout, flat)
     noise_var = jnp.asarray(layout.noise_var)
     if layout.batches is not None:
         betas_t = _betas_t(layout, params)
         return [
-            _batch_whitened(
-                batch, _sample_betas(batch, betas_t), noise_var, hold_covariance, first_order
-            )
+            _batch_whitened(batch, _sample_betas(batch, betas_t), noise_var, hold_covariance)
             for batch in layout.batches
         ]
     out = []
     for group in layout.groups:
         phis = tuple(layout.models[k].phi for k in group.constraints)
         p = [params[k] for k in group.constraints]
-        out.append(
-            _group_whitened(phis, jnp.asarray(group.q), p, noise_var, hold_covariance, first_order)
-        )
+        out.append(_group_whitened(phis, jnp.asarray(group.q), p, noise_var, hold_covariance))
     return out
 
 
 def log_likelihood(layout: Layout, flat, per_sample: bool = False):
-    r"""The log-likelihood :math:`-\tfrac12 \sum_i \hat r_i^\top V_i^{-1} \hat r_i`
-    (:func:`second_order`).
+    r"""First-order log-likelihood :math:`-\tfrac12 \sum_i r_i^\top (G_i\Sigma G_i^\top)^{-1} r_i`.
 
     Parameters
     ----------
@@ -600,12 +494,12 @@ def log_likelihood(layout: Layout, flat, per_sample: bool = False):
 
 
 def squared_distances(layout: Layout, flat) -> list[np.ndarray]:
-    r"""Each sample's squared Mahalanobis distance :math:`\hat r_i^\top V_i^{-1} \hat r_i`
+    r"""Each sample's squared Mahalanobis distance :math:`r_i^\top (G_i\Sigma G_i^\top)^{-1} r_i`
     to the intersection of its state's C-surfaces, one array (n,) per group of
     ``layout.groups``, in that order, whichever path computes it.
 
-    At the truth, to second order in the noise, a sample of a ``k``-constraint state
-    gives a :math:`\chi^2_k` variate.
+    At the truth, to first order, a sample of a ``k``-constraint state gives a
+    :math:`\chi^2_k` variate.
     """
     terms = [np.asarray(t) for t in _squared_terms(layout, jnp.asarray(flat))]
     if layout.batches is None:

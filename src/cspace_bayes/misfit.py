@@ -1,8 +1,7 @@
 r"""Whether a fit explains each state's data: a chi-squared test of the noise.
 
-At the truth, to second order in the noise, each sample of a state with ``k``
-constraints is at a squared Mahalanobis distance :math:`D_i^2 = \hat r_i^\top V_i^{-1}
-\hat r_i` (:mod:`cspace_bayes.likelihood`)
+At the truth, to first order, each sample of a state with ``k`` constraints is at
+a squared Mahalanobis distance :math:`D_i^2 = r_i^\top (G_i \Sigma G_i^\top)^{-1} r_i`
 from the intersection of its C-surfaces that is :math:`\chi^2_k`, so a state with
 ``n`` samples has :math:`\sum_i D_i^2 \sim \chi^2_{nk}` and mean
 :math:`\overline{D^2} = \sum_i D_i^2 / (nk)` near 1 (within :math:`\sqrt{2/(nk)}`).

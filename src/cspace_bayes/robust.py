@@ -10,7 +10,7 @@ discrete variable is sampled, so NUTS and the mode search see a smooth density):
 
     p(q_i) = w_1\, f_{s_i}(q_i) + w_2\, f_{a_i}(q_i) + w_3\, f_\varnothing,
 
-- :math:`f_{s_i}`: explained by its labelled state :math:`s_i` (the
+- :math:`f_{s_i}`: explained by its labelled state :math:`s_i` (the first-order
   errors-in-variables term of :mod:`cspace_bayes.likelihood`);
 - :math:`f_{a_i}`: explained by the *alternative* state :math:`a_i`, the state of the
   same demonstration across the sample's nearest transition, for samples within
@@ -23,9 +23,8 @@ discrete variable is sampled, so NUTS and the mode search see a smooth density):
 
 A state of :math:`k` constraints is a manifold of dimension :math:`4 - k`. With the
 sample's true configuration uniform along it and the noise :math:`N(0, \Sigma)`,
-:math:`\Sigma = S \Sigma_0 S` (:math:`S` the noise scales), the density in
-the whitened coordinates is (with :math:`r_i` and :math:`G_i \Sigma G_i^\top` to second
-order in the noise, as in :func:`cspace_bayes.likelihood.second_order`)
+:math:`\Sigma = S \Sigma_0 S` (:math:`S` the noise scales), the first-order density in
+the whitened coordinates is
 
 .. math::
 
@@ -65,12 +64,11 @@ from cspace_bayes.likelihood import (
     _betas_t,
     _run_sums,
     constraint_params,
-    hessian_pairs,
     log_likelihood,
-    second_order_entries,
+    noise_covariance,
     whiten_logdet,
 )
-from cspace_bayes.rows import hessian_in_q, jacobian_in_q, map_rows
+from cspace_bayes.rows import jacobian_in_q, map_rows
 
 __all__ = [
     "ALTERNATIVE_WINDOW",
@@ -242,21 +240,17 @@ class RobustBlock:
 
     ``runs`` lists each run's ``(labelled state's constraints, alternative state's
     constraints or None)`` and its length (static, so that each sample's β comes from
-    broadcasting, with no traced index); ``xi`` (k, 5, n), ``jac`` (k, 5, 4, n) and
-    ``hess`` (k, 5, P, n) are the labelled state's linear-form rows :math:`\xi(q)`,
-    :math:`\partial\xi/\partial q` and the entries ``pairs`` of
-    :math:`\partial^2\xi/\partial q^2` (the others are zero), and ``alt_xi`` (k', 5, n),
-    ``alt_jac`` and ``alt_hess`` the alternative's; an empty slot's rows are zero.
+    broadcasting, with no traced index); ``xi`` (k, 5, n) and ``jac`` (k, 5, 4, n) are
+    the labelled state's linear-form rows :math:`\xi(q)` and
+    :math:`\partial\xi/\partial q`, and ``alt_xi`` (k', 5, n) and ``alt_jac`` the
+    alternative's; an empty slot's rows are zero.
     """
 
     runs: tuple = dataclasses.field(metadata={"static": True})
     xi: np.ndarray
     jac: np.ndarray
-    hess: np.ndarray
     alt_xi: np.ndarray
     alt_jac: np.ndarray
-    alt_hess: np.ndarray
-    pairs: tuple = dataclasses.field(metadata={"static": True})
 
     @property
     def has_alternative(self) -> bool:
@@ -333,17 +327,7 @@ def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> 
     n = len(keys)
     every_q = np.array(qs, dtype=np.float64).reshape(n, 4)
     forms = {m.linear_form.xi for m in layout.models}
-    moments = {
-        f: (
-            map_rows(f, every_q),
-            map_rows(jacobian_in_q(f), every_q),
-            map_rows(hessian_in_q(f), every_q),
-        )
-        for f in forms
-    }
-    # the Hessians' entries that are not zero for every sample (as the plain likelihood's)
-    pairs = hessian_pairs(np.stack([np.moveaxis(m[2], 0, -1) for m in moments.values()]))
-    rows_p, cols_q = (np.array([pair[i] for pair in pairs], dtype=int) for i in (0, 1))
+    moments = {f: (map_rows(f, every_q), map_rows(jacobian_in_q(f), every_q)) for f in forms}
 
     def kind(key):  # the samples with an alternative in one block, the rest by k
         return (True, 0) if key[1] is not None else (False, len(key[0]))
@@ -355,14 +339,12 @@ def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> 
     def rows(cs, members):
         xi = np.zeros((max([len(c) for c in cs] + [0]), 5, len(members)))
         jac = np.zeros((xi.shape[0], 5, 4, len(members)))
-        hess = np.zeros((xi.shape[0], 5, len(pairs), len(members)))
         for col, i in enumerate(members):
             for j, c in enumerate(cs[col]):
-                values, derivatives, second = moments[layout.models[c].linear_form.xi]
+                values, derivatives = moments[layout.models[c].linear_form.xi]
                 xi[j, :, col] = values[i]
                 jac[j, :, :, col] = derivatives[i]
-                hess[j, :, :, col] = second[i][:, rows_p, cols_q]
-        return xi, jac, hess
+        return xi, jac
 
     blocks, order = [], []
     every = sorted(range(n), key=sort_key)
@@ -374,51 +356,42 @@ def robust_samples(layout: Layout, alternatives: list, mixture: bool = True) -> 
                 runs[-1][1] += 1
             else:
                 runs.append([keys[i], 1])
-        xi, jac, hess = rows([keys[i][0] for i in members], members)
-        alt_xi, alt_jac, alt_hess = rows([keys[i][1] or () for i in members], members)
+        xi, jac = rows([keys[i][0] for i in members], members)
+        alt_xi, alt_jac = rows([keys[i][1] or () for i in members], members)
         blocks.append(
             RobustBlock(
                 runs=tuple((key, count) for key, count in runs),
                 xi=xi,
                 jac=jac,
-                hess=hess,
                 alt_xi=alt_xi,
                 alt_jac=alt_jac,
-                alt_hess=alt_hess,
-                pairs=pairs,
             )
         )
         order.extend(members)
     return RobustSamples(tuple(blocks), np.argsort(np.asarray(order, dtype=np.int64)))
 
 
-def _state_terms(xi, jac, hess, pairs, betas, used, noise_var, noise_var0, log_width):
+def _state_terms(xi, jac, betas, used, noise_var, noise_var0, log_width):
     """Per sample: ``log f_s + 4 log W`` (n,) of one state, and its D² (n,), from its
-    linear-form rows ``xi`` (k, 5, n), ``jac`` (k, 5, 4, n) and ``hess`` (k, 5, P, n) at
-    the Hessian's entries ``pairs``, β (k, 5, n) and the slots it uses, ``used`` (k, n)
-    or None for all; ``noise_var0`` the stated noise where the scales are inferred, else
-    None. The residuals' mean and
-    covariance are those of the plain likelihood, to second order in the noise
-    (:func:`cspace_bayes.likelihood.second_order`). A state with no slot used is free
-    space: the glitch's density, 0."""
+    linear-form rows ``xi`` (k, 5, n), ``jac`` (k, 5, 4, n), β (k, 5, n) and the slots
+    it uses, ``used`` (k, n) or None for all; ``noise_var0`` the stated noise where the
+    scales are inferred, else None. A state with no slot used is free space: the glitch's
+    density, 0."""
     k, n = xi.shape[0], xi.shape[-1]
     if k == 0:
         return jnp.zeros(n), jnp.zeros(n)
     r = jnp.sum(xi * betas, axis=1)  # (k, n)
     g = jnp.sum(jac * betas[:, :, None], axis=1)  # (k, 4, n)
-    h = jnp.sum(hess * betas[:, :, None], axis=1)  # (k, P, n)
     count = k
     pad = 0.0
-    if used is not None:  # an empty slot: r = 0, G = 0, H = 0, unit variance
+    if used is not None:  # an empty slot: r = 0, G = 0, unit variance
         pad = (1.0 - used)[:, None] * np.eye(k)[:, :, None]
         count = jnp.asarray(used.sum(axis=0))
-    r_hat, s = second_order_entries(r, g, h, pairs, noise_var)
-    e, logdet = whiten_logdet(r_hat, s + pad)
+    e, logdet = whiten_logdet(r, noise_covariance(g, noise_var) + pad)
     d2 = jnp.sum(e**2, axis=1)
     value = count * (log_width - 0.5 * math.log(2 * math.pi)) - 0.5 * d2
     if noise_var0 is not None:
-        _, s0 = second_order_entries(r, g, h, pairs, noise_var0)
-        _, logdet0 = whiten_logdet(r, s0 + pad)
+        _, logdet0 = whiten_logdet(r, noise_covariance(g, noise_var0) + pad)
         value = value - 0.5 * (logdet - logdet0)
     return value, d2
 
@@ -430,14 +403,12 @@ def _block_terms(spec: Robust, block: RobustBlock, label_betas, alt_betas, tail,
     noise_var = noise_var0 * jnp.exp(2 * log_scale)
     stated = None if not any(spec.scales) else noise_var0
 
-    def side(which, xi, jac, hess, betas):
+    def side(which, xi, jac, betas):
         used = block.used(which)
         mask = None if used.all() else used
-        return _state_terms(
-            xi, jac, hess, block.pairs, betas, mask, noise_var, stated, spec.log_width
-        )
+        return _state_terms(xi, jac, betas, mask, noise_var, stated, spec.log_width)
 
-    label, d2 = side(0, block.xi, block.jac, block.hess, label_betas)
+    label, d2 = side(0, block.xi, block.jac, label_betas)
     if not spec.mixture:
         return label[:, None], d2
     glitch = jnp.zeros_like(label)
@@ -445,7 +416,7 @@ def _block_terms(spec: Robust, block: RobustBlock, label_betas, alt_betas, tail,
         norm = jnp.logaddexp(log_w[0], log_w[2])
         missing = jnp.full_like(label, -jnp.inf)
         return jnp.stack([label + log_w[0] - norm, missing, glitch + log_w[2] - norm], 1), d2
-    other, _ = side(1, block.alt_xi, block.alt_jac, block.alt_hess, alt_betas)
+    other, _ = side(1, block.alt_xi, block.alt_jac, alt_betas)
     return jnp.stack([label + log_w[0], other + log_w[1], glitch + log_w[2]], axis=1), d2
 
 
@@ -487,7 +458,7 @@ def component_terms(layout: Layout, x):
 
 
 def model_log_likelihood(layout: Layout, x):
-    """The data's log-likelihood under ``layout``'s model: the plain term
+    """The data's log-likelihood under ``layout``'s model: the plain first-order term
     (:func:`cspace_bayes.likelihood.log_likelihood`) or, with ``layout.robust``, the
     robust one (up to a constant)."""
     if layout.robust is None:

@@ -19,14 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = [
-    "BLOCK_ROWS",
-    "gradient_in_q",
-    "hessian_in_q",
-    "jacobian_in_q",
-    "map_rows",
-    "padded_size",
-]
+__all__ = ["BLOCK_ROWS", "gradient_in_q", "jacobian_in_q", "map_rows", "padded_size"]
 
 #: Rows per compiled call of :func:`map_rows`: a function of one configuration costs
 #: microseconds per row, so a block of padding costs less than a compilation (0.05-0.2 s).
@@ -52,12 +45,6 @@ def padded_size(n: int) -> int:
 def jacobian_in_q(fn):
     """``jax.jacfwd(fn)`` (derivative in the first argument), made once per ``fn``."""
     return jax.jacfwd(fn)
-
-
-@functools.cache
-def hessian_in_q(fn):
-    """``jax.hessian(fn)`` (second derivatives in the first argument), made once per ``fn``."""
-    return jax.hessian(fn)
 
 
 @functools.cache

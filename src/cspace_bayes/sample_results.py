@@ -24,7 +24,7 @@ import pandas as pd
 from cspace_bayes.likelihood import (
     Layout,
     constraint_params,
-    second_order,
+    noise_covariance,
     squared_distances,
     state_residual,
     whiten_logdet,
@@ -116,13 +116,11 @@ def _squared_distances(problem: Problem, params: np.ndarray, noise_var) -> np.nd
 
 @partial(jax.jit, static_argnums=0)
 def _state_squared_distances(phis, params, q, noise_var):
-    """One state's samples' squared distances, to second order in the noise as in the
-    likelihood (one compiled function per kind of state)."""
+    """One state's samples' squared distances (one compiled function per kind of state)."""
     residual = state_residual(phis, list(params))
     r = jax.vmap(residual)(q).T
     g = jnp.moveaxis(jax.vmap(jax.jacfwd(residual))(q), 0, -1)
-    h = jnp.moveaxis(jax.vmap(jax.hessian(residual))(q), 0, -1)
-    e, _ = whiten_logdet(*second_order(r, g, h, noise_var))
+    e, _ = whiten_logdet(r, noise_covariance(g, noise_var))
     return jnp.sum(e**2, axis=1)
 
 

@@ -48,7 +48,7 @@ ROUND_GAIN = 1.0
 
 #: :func:`robust_mode` holds a dependent pair that the robust search took more than this
 #: many times closer to one surface than the plain mode has it, in the pair's singular
-#: value s (:mod:`cspace_bayes.dependence`). The model's distance's curvature in the
+#: value s (:mod:`cspace_bayes.dependence`). The first-order distance's curvature in the
 #: pair grows about as 1/s², so its Laplace sds can shrink about as s does. On the
 #: catalogue's training scenes 0–19 (clean, corrupted and understated data; 15 fits
 #: with a dependent pair deeper than at the plain mode), pairs taken 7.5 to 10⁵ times
@@ -216,7 +216,7 @@ def robust_mode(layout: Layout, plain: Mode, length_scale) -> tuple[Mode, StateF
     on those samples at the inferred noise:
     :func:`~cspace_bayes.robust.explained_layout`) whose surfaces are more than
     :data:`COLLAPSE_RATIO` times closer to one than at ``plain`` (judged on the same
-    samples), it has gone further where the model's distance fails: the
+    samples), it has gone further where the model's first-order distance fails: the
     pair's curvatures grow without bound there, and the Laplace sds collapse (to
     10⁻⁴ of the plain fit's on the catalogue's training scene 4). Then the features
     of the pair's constraints are held at ``plain``'s values

@@ -1,6 +1,6 @@
 """SciPy's ``trust-exact`` on an objective that is not finite everywhere.
 
-The errors-in-variables density is not finite where two surfaces of a
+The first-order errors-in-variables density is not finite where two surfaces of a
 state coincide (their noise covariance is singular), and such points lie close to
 the valleys that the mode search and the profile follow. :func:`minimize_finite`
 counts a point where the objective, its gradient or its Hessian is not finite as
