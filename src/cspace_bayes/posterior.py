@@ -597,11 +597,11 @@ def laplace_cov(
     """
     if pairs is None or not pairs.dependent.any():
         cov = covariance(mode.hessian)
-        return cov, constraint_sd(layout, mode.flat, cov)
-    if length_scale is None:
+    elif length_scale is None:
         raise ValueError("laplace_cov needs the prior's length_scale at a dependent pair")
-    hessian = _objective_grad_hess(mode.flat, one_surface(layout, pairs), length_scale)[1]
-    cov = prior_bounded_covariance(layout, np.asarray(hessian), length_scale)
+    else:
+        hessian = _objective_grad_hess(mode.flat, one_surface(layout, pairs), length_scale)[1]
+        cov = prior_bounded_covariance(layout, np.asarray(hessian), length_scale)
     return cov, constraint_sd(layout, mode.flat, cov)
 
 
