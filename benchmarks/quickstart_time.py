@@ -73,7 +73,10 @@ def _command() -> list[str]:
 def _run(args: list[str], cache: Path, cwd: Path) -> tuple[float, str]:
     env = dict(os.environ, CSPACE_BAYES_COMPILATION_CACHE=str(cache))
     start = time.perf_counter()
-    out = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True, check=True)
+    out = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True)
+    if out.returncode != 0:
+        last = out.stderr.strip().splitlines()[-1:] or ["(nothing on stderr)"]
+        sys.exit(f"quickstart_time.py: {' '.join(args)} exited with {out.returncode}: {last[0]}")
     return time.perf_counter() - start, out.stdout
 
 
